@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import numpy.typing as npt
 import pytest
@@ -39,15 +41,23 @@ from kinectd.sim import (
     simulate_frame,
     simulate_sequence,
 )
+from kinectd.sim.kinect import knee_flexion_rad
 from kinectd.sim.render import raycast
 from kinectd.skeleton import KINECT_V1, TrackingState
 
 J = {name: i for i, name in enumerate(KINECT_V1.joints)}
 NO_ENV = Environment(floor=False)
+# Every random part of the tracker off: positions are the deterministic model.
 QUIET = KinectNoise(
     sigma_torso_m=0.0,
+    sigma_girdle_m=0.0,
     sigma_limb_m=0.0,
+    sigma_knee_m=0.0,
+    sigma_knee_flexed_m=0.0,
     sigma_extremity_m=0.0,
+    sigma_shared_m=0.0,
+    sigma_pelvis_m=0.0,
+    sigma_bias_m=0.0,
     sigma_inferred_m=0.0,
     sigma_not_tracked_m=0.0,
     profile_inferred_prob=0.0,
@@ -416,25 +426,33 @@ def test_tracked_jitter_has_the_configured_size() -> None:
     errors = np.stack(
         [kinect_skeleton(pose, cal, depth, label, rng)[0] - truth for _ in range(200)]
     )
+    # Each call is a fresh tracker: a joint's error is a new bias + shared offset (+ the
+    # pelvis block's) + own part.
     params = KinectNoise()
-    np.testing.assert_allclose(errors.std(axis=(0, 2)), params.joint_sigmas_m(), rtol=0.15)
-    assert params.joint_sigmas_m()[J["HandLeft"]] > params.joint_sigmas_m()[J["Spine"]]
+    own = params.joint_sigmas_m()
+    own[[J["KneeLeft"], J["KneeRight"]]] = params.knee_sigma_m(knee_flexion_rad(pose))
+    pelvis_block = np.isin(KINECT_V1.joints, ["HipCenter", "Spine", "HipLeft", "HipRight"])
+    expected = np.sqrt(
+        own**2
+        + params.sigma_shared_m**2
+        + params.sigma_bias_m**2
+        + np.where(pelvis_block, params.sigma_pelvis_m**2, 0.0)
+    )
+    np.testing.assert_allclose(errors.std(axis=(0, 2)), expected, rtol=0.15)
+    # The shared offset cancels between joints: the pelvis bone sees only own parts and bias.
+    pelvis = errors[:, J["Spine"]] - errors[:, J["HipCenter"]]
+    steady = np.sqrt(2.0 * (params.sigma_torso_m**2 + params.sigma_bias_m**2))
+    assert pelvis.std() == pytest.approx(steady, rel=0.15)
+    # The fitted pattern (docs/realism.md): knees > elbows > hands > pelvis.
+    sig = params.joint_sigmas_m()
+    assert sig[J["KneeLeft"]] > sig[J["ElbowLeft"]] > sig[J["HandLeft"]] > sig[J["Spine"]]
 
 
 def _placed(
     offset_m: float | None, seed: int = 0
 ) -> list[tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8]]]:
     """Skeletons of the guard pose from every ring sensor, jitter-free, with this offset."""
-    params = KinectNoise(
-        sigma_torso_m=0.0,
-        sigma_limb_m=0.0,
-        sigma_extremity_m=0.0,
-        sigma_inferred_m=0.0,
-        sigma_not_tracked_m=0.0,
-        profile_inferred_prob=0.0,
-        surface_offset_m=offset_m,
-    )
-    return _skeletons(_guard_pose(), params, seed)
+    return _skeletons(_guard_pose(), dataclasses.replace(QUIET, surface_offset_m=offset_m), seed)
 
 
 def test_surface_offset_puts_tracked_joints_behind_the_seen_surface() -> None:

@@ -5,10 +5,14 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from kinectd import __version__
+
+if TYPE_CHECKING:
+    from kinectd.config import Config
 
 log = logging.getLogger("kinectd")
 
@@ -39,7 +43,55 @@ def _parser() -> argparse.ArgumentParser:
 
     check = sub.add_parser("check-config", help="load and validate a config file")
     check.add_argument("path", type=Path, nargs="?", default=None)
+    _add_offline(sub)
     return p
+
+
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config", type=Path, default=None, help="config.toml (default: built-in defaults)"
+    )
+
+
+def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    sim = sub.add_parser("simulate", help="simulate a multi-Kinect session into a recording")
+    sim.add_argument(
+        "--motion", required=True, help="builtin:walk_circle|turn_in_place|punches or a .bvh file"
+    )
+    sim.add_argument("--out", type=Path, required=True, help="recording to write (.mcap)")
+    sim.add_argument(
+        "--sensors", type=int, default=None, help="N sensors on a ring (default: config)"
+    )
+    sim.add_argument(
+        "--seconds", type=float, default=None, help="length (default: 8 s / whole BVH)"
+    )
+    sim.add_argument("--start", type=float, default=0.0, help="seconds into a BVH to start at")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--no-rgb", action="store_true", help="leave RGB out (no face detection)")
+    _add_config(sim)
+
+    fuse = sub.add_parser("fuse", help="fuse a recording offline with the live fusion code")
+    fuse.add_argument("recording", type=Path)
+    fuse.add_argument("--out", type=Path, required=True, help="fused recording to write (.mcap)")
+    fuse.add_argument(
+        "--mode", choices=["select", "blend"], default=None, help="override fusion.mode"
+    )
+    fuse.add_argument(
+        "--no-baselines", action="store_true", help="only the configured mode (no evaluation data)"
+    )
+    _add_config(fuse)
+
+    ev = sub.add_parser("evaluate", help="metrics of a fused recording against ground truth")
+    ev.add_argument("fused", type=Path)
+    ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
+    ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
+
+    tune = sub.add_parser("tune", help="grid search of the fusion weights over recordings")
+    tune.add_argument("recordings", type=Path, nargs="+")
+    tune.add_argument("--step", type=float, default=0.1, help="weight grid step, 1/n (default 0.1)")
+    tune.add_argument("--json", type=Path, default=None, help="write every grid point as JSON")
+    tune.add_argument("--top", type=int, default=10, help="rows to print (default 10)")
+    _add_config(tune)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -52,20 +104,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     from kinectd.config import ConfigError
 
     try:
-        if args.command == "demo":
-            from kinectd.demo import run_demo
-
-            return run_demo(
-                args.config, args.seconds, args.motion, args.mode, args.seed, sys.stdout
-            )
-        if args.command == "check-config":
-            return _check_config(args.path)
+        return _COMMANDS[args.command](args)
     except ConfigError as exc:
         log.error("%s", exc)
         return 2
+    except (OSError, ValueError) as exc:
+        # Bad input files (BVH, recordings) raise ValueError subclasses naming file and problem.
+        log.error("%s", exc)
+        return 1
     except KeyboardInterrupt:
         return 130
-    return 2
 
 
 def _check_config(path: Path | None) -> int:
@@ -80,6 +128,98 @@ def _check_config(path: Path | None) -> int:
         f"{target}: ok ({len(cfg.sensors)} sensors, fusion mode {cfg.fusion.mode.value})\n"
     )
     return 0
+
+
+def _config(path: Path | None) -> Config:
+    from kinectd.config import Config, load_config
+
+    return load_config(path) if path is not None else Config()
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from kinectd.offline.simulate import SimulateRequest, run_simulate
+
+    request = SimulateRequest(
+        motion=args.motion,
+        out=args.out,
+        seconds=args.seconds,
+        start_s=args.start,
+        sensors=args.sensors,
+        seed=args.seed,
+        with_rgb=not args.no_rgb,
+    )
+    result = run_simulate(request, _config(args.config))
+    sys.stdout.write(
+        f"{args.out}: {result.captures} captures, {result.seconds:.2f} s simulated "
+        f"in {result.wall_s:.1f} s\n"
+    )
+    return 0
+
+
+def _fuse(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from kinectd.fusion.params import FusionMode
+    from kinectd.offline.fuse import FuseRequest, run_fuse
+    from kinectd.profile import load_actor_profile, resolve_profile_path
+    from kinectd.vision.faces import HaarFaceDetector
+
+    cfg = _config(args.config)
+    params = cfg.fusion if args.mode is None else replace(cfg.fusion, mode=FusionMode(args.mode))
+    profile_path = resolve_profile_path(params.bone_lengths.profile, args.config)
+    request = FuseRequest(
+        recording=args.recording,
+        out=args.out,
+        params=params,
+        baselines=not args.no_baselines,
+        actor_profile_m=load_actor_profile(profile_path) if profile_path else None,
+    )
+    result = run_fuse(request, HaarFaceDetector())
+    sys.stdout.write(
+        f"{args.out}: {result.frame_sets} frame sets from {result.frames_read} frames in "
+        f"{result.wall_s:.1f} s ({result.sets_per_s:.0f} sets/s), "
+        f"{result.bad_messages} bad messages dropped\n"
+    )
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from kinectd.offline.evaluate import evaluate, format_table, write_json, write_plots
+
+    report, aligned = evaluate(args.fused)
+    if args.json is not None:
+        write_json(report, args.json)
+    if args.plots is not None:
+        write_plots(aligned, args.plots)
+    sys.stdout.write(format_table(report))
+    return 0
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from kinectd.offline.tune import format_results, grid, run_tune, write_results
+
+    cfg = _config(args.config)
+    results = run_tune(args.recordings, cfg.fusion, grid(args.step))
+    if args.json is not None:
+        write_results(results, args.json)
+    sys.stdout.write(format_results(results, args.top))
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from kinectd.demo import run_demo
+
+    return run_demo(args.config, args.seconds, args.motion, args.mode, args.seed, sys.stdout)
+
+
+_COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "demo": _demo,
+    "check-config": lambda args: _check_config(args.path),
+    "simulate": _simulate,
+    "fuse": _fuse,
+    "evaluate": _evaluate,
+    "tune": _tune,
+}
 
 
 if __name__ == "__main__":

@@ -116,8 +116,9 @@ class ConfigError(ValueError):
 
     def in_file(self, file: str) -> ConfigError:
         """The same error, attributed to ``file``."""
-        return ConfigError(file, self.key, self.expected, self.got,
-                           reason=self.reason, line=self.line)
+        return ConfigError(
+            file, self.key, self.expected, self.got, reason=self.reason, line=self.line
+        )
 
 
 def _show(value: object) -> str:
@@ -152,8 +153,13 @@ def from_mapping(cls: type[T], data: Mapping[str, object], path: str = "") -> T:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key, value in data.items():
         if key not in fields:
-            raise ConfigError("", _join(path, str(key)), "one of the keys " + ", ".join(fields),
-                              value, reason="unknown key")
+            raise ConfigError(
+                "",
+                _join(path, str(key)),
+                "one of the keys " + ", ".join(fields),
+                value,
+                reason="unknown key",
+            )
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         key = _join(path, name)
@@ -331,13 +337,16 @@ class SensorConfig:
     def _world_from_sensor(self) -> FloatArray:
         if self.world_from_sensor is not None:
             if self.position_m is not None or self.target_m is not None:
-                raise ParamError("world_from_sensor",
-                                 "either world_from_sensor or position_m + target_m, not both",
-                                 self.world_from_sensor)
+                raise ParamError(
+                    "world_from_sensor",
+                    "either world_from_sensor or position_m + target_m, not both",
+                    self.world_from_sensor,
+                )
             return _rigid_matrix(self.world_from_sensor)
         if self.position_m is None:
-            raise ParamError("position_m",
-                             "a pose: position_m and target_m, or world_from_sensor", NOTHING)
+            raise ParamError(
+                "position_m", "a pose: position_m and target_m, or world_from_sensor", NOTHING
+            )
         if self.target_m is None:
             raise ParamError("target_m", "the point [x, y, z] (m) the sensor looks at", NOTHING)
         for key, point in (("position_m", self.position_m), ("target_m", self.target_m)):
@@ -346,8 +355,11 @@ class SensorConfig:
         try:
             return look_at(self.position_m, self.target_m)
         except ValueError:
-            raise ParamError("target_m", "a point away from position_m, not straight above or "
-                             "below it", self.target_m) from None
+            raise ParamError(
+                "target_m",
+                "a point away from position_m, not straight above or below it",
+                self.target_m,
+            ) from None
 
 
 def _rigid_matrix(rows: Matrix4) -> FloatArray:
@@ -356,9 +368,12 @@ def _rigid_matrix(rows: Matrix4) -> FloatArray:
     except ValueError:
         matrix = np.full((0,), np.nan)  # ragged rows: not a 4 x 4 matrix
     if not is_rigid(matrix, tol=RIGID_TOL):
-        raise ParamError("world_from_sensor",
-                         "a 4 x 4 proper rigid transform (orthonormal rotation with det +1, "
-                         "last row [0, 0, 0, 1])", rows)
+        raise ParamError(
+            "world_from_sensor",
+            "a 4 x 4 proper rigid transform (orthonormal rotation with det +1, "
+            "last row [0, 0, 0, 1])",
+            rows,
+        )
     return matrix
 
 
@@ -407,8 +422,11 @@ class Config:
         first: dict[str, int] = {}
         for i, sensor in enumerate(self.sensors):
             if sensor.name in first:
-                raise ParamError(f"sensors[{i}].name", "a name unique across sensors (sensors"
-                                 f"[{first[sensor.name]}] has it already)", sensor.name)
+                raise ParamError(
+                    f"sensors[{i}].name",
+                    f"a name unique across sensors (sensors[{first[sensor.name]}] has it already)",
+                    sensor.name,
+                )
             first[sensor.name] = i
 
 
@@ -428,12 +446,18 @@ def load_config(path: str | os.PathLike[str]) -> Config:
         with open(file, "rb") as stream:
             data = tomllib.load(stream)
     except OSError as err:
-        raise ConfigError(file, "", "a readable TOML file",
-                          reason=f"cannot read the file ({err.strerror or err})") from None
+        raise ConfigError(
+            file, "", "a readable TOML file", reason=f"cannot read the file ({err.strerror or err})"
+        ) from None
     except tomllib.TOMLDecodeError as err:
         match = _TOML_LINE_RE.search(str(err))
-        raise ConfigError(file, "", "valid TOML", reason=f"TOML syntax error: {err}",
-                          line=int(match.group(1)) if match else None) from None
+        raise ConfigError(
+            file,
+            "",
+            "valid TOML",
+            reason=f"TOML syntax error: {err}",
+            line=int(match.group(1)) if match else None,
+        ) from None
     except UnicodeDecodeError as err:
         raise ConfigError(file, "", "UTF-8 text", reason=f"not UTF-8 ({err.reason})") from None
     try:

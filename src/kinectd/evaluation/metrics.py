@@ -414,9 +414,12 @@ def bbox_error(
     starts, frames, length, w = starts[keep], frames[keep], length[keep], w[keep]
 
     inside = 0
+    # (s, a, b) = frames @ (p - start): one BLAS product for all bones, then the offsets.
+    axes = frames.reshape(-1, 3).T  # (3, B * 3)
+    offsets = np.einsum("bk,bmk->bm", starts, frames)  # (B, 3)
     for lo in range(0, pts.shape[0], chunk_points):
-        rel = pts[lo : lo + chunk_points, None, :] - starts[None, :, :]  # (n, B, 3)
-        local = np.einsum("nbk,bmk->nbm", rel, frames)  # (n, B, 3): (s, a, b) per bone
+        chunk = pts[lo : lo + chunk_points]
+        local = (chunk @ axes).reshape(chunk.shape[0], -1, 3) - offsets  # (n, B, 3)
         in_box = (
             (local[..., 0] >= 0.0)
             & (local[..., 0] <= length)

@@ -246,7 +246,12 @@ _TWIST_BY_JOINT = {
 _PRIMARY_CHILD = {"HipCenter": "Spine"}
 _FOLLOWS_INCOMING_BONE = frozenset({"ShoulderCenter"})
 _BODY_JOINTS = (
-    "HipCenter", "ShoulderCenter", "ShoulderLeft", "ShoulderRight", "HipLeft", "HipRight",
+    "HipCenter",
+    "ShoulderCenter",
+    "ShoulderLeft",
+    "ShoulderRight",
+    "HipLeft",
+    "HipRight",
 )
 _BEND_SIGN = {_Twist.ELBOW: -1.0, _Twist.KNEE: 1.0, _Twist.ANKLE: -1.0}
 # +1: the limb's lateral side is the parent's +X (the body's left in the rest pose).

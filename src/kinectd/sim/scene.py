@@ -13,7 +13,7 @@ import numpy.typing as npt
 
 from kinectd.fusion.types import SensorCalibration, SensorFrame
 from kinectd.sim.body import body_capsules
-from kinectd.sim.kinect import KinectNoise, kinect_skeleton, tracks_body
+from kinectd.sim.kinect import KinectNoise, SimulatedTracker
 from kinectd.sim.motion import ProceduralMotion, procedural_motion
 from kinectd.sim.render import (
     DepthNoise,
@@ -60,12 +60,19 @@ def simulate_frame(
     with_depth: bool = True,
     noise: KinectNoise = DEFAULT_KINECT_NOISE,
     options: SceneOptions = DEFAULT_SCENE,
+    trackers: Sequence[SimulatedTracker] | None = None,
 ) -> list[SensorFrame]:
     """One SensorFrame per sensor (C) of a true pose (J, 3) in the world.
 
     Skeletons come from the noise-free depth and labels; the depth image handed out has
-    :func:`add_depth_noise` applied. ``skeleton_valid`` is False when too few joints are in
-    view for the tracker to report anyone (:func:`kinectd.sim.kinect.tracks_body`).
+    :func:`add_depth_noise` applied. ``skeleton_valid`` is False during a tracker's skeleton
+    loss or when too few joints are in view for the tracker to report anyone
+    (:func:`kinectd.sim.kinect.tracks_body`).
+
+    ``trackers`` (one per sensor, C) carry each sensor's tracker state across frames; they
+    observe at ``timestamp_us`` / 1e6 s and use their own ``KinectNoise`` (``noise`` is then
+    unused). Without them every sensor gets a fresh ``SimulatedTracker(noise, rng)``: a
+    stateless frame, as :func:`kinectd.sim.kinect.kinect_skeleton`.
     """
     joints = np.asarray(joints_world_m, dtype=np.float64)
     if joints.shape != (KINECT_V1.num_joints, 3):
@@ -74,14 +81,21 @@ def simulate_frame(
         )
     if len(names) != len(rig):
         raise ValueError(f"names: expected {len(rig)} names (one per sensor), got {len(names)}")
+    if trackers is not None and len(trackers) != len(rig):
+        raise ValueError(
+            f"trackers: expected {len(rig)} trackers (one per sensor), got {len(trackers)}"
+        )
     capsules = body_capsules(joints)
     face = options.face_image
     if face is None and with_rgb:
         face = face_photo()
     frames = []
-    for name, calibration in zip(names, rig, strict=True):
+    for i, (name, calibration) in enumerate(zip(names, rig, strict=True)):
         depth, labels = render_depth_labels(capsules, calibration, options.environment)
-        skeleton, states = kinect_skeleton(joints, calibration, depth, labels, rng, params=noise)
+        tracker = SimulatedTracker(noise, rng) if trackers is None else trackers[i]
+        skeleton, states, valid = tracker.observe(
+            joints, calibration, depth, labels, timestamp_us / 1e6
+        )
         rgb = None
         if with_rgb:
             rgb = render_rgb(
@@ -101,7 +115,7 @@ def simulate_frame(
                 timestamp_us=int(timestamp_us),
                 depth_mm=add_depth_noise(depth, rng, options.depth_noise) if with_depth else None,
                 rgb=rgb,
-                skeleton_valid=tracks_body(states, noise),
+                skeleton_valid=valid,
             )
         )
     return frames
@@ -125,10 +139,13 @@ def simulate_sequence(
 
     Frame i is stamped ``start_us + i * round(1e6 / fps)`` (33333 us apart at 30 fps); all
     sensors share the stamp (no clock offsets or drift yet). ``names`` defaults to k0, k1, ...
+    Each sensor has its own :class:`~kinectd.sim.kinect.SimulatedTracker` for the whole
+    sequence (bias, correlated noise and failure bursts carry across frames).
     """
     truth = procedural_motion(name, seconds, fps)
     labels = list(names) if names is not None else sensor_names(len(rig))
     period_us = round(1e6 / fps)
+    trackers = [SimulatedTracker(noise, rng) for _ in rig]
     for i, pose in enumerate(truth):
         frames = simulate_frame(
             pose,
@@ -140,5 +157,6 @@ def simulate_sequence(
             with_depth=with_depth,
             noise=noise,
             options=options,
+            trackers=trackers,
         )
         yield pose, frames

@@ -135,11 +135,18 @@ _NITE_TABLE: dict[str, _Row] = {
     "FootRight": (_DUP, {"RIGHT_FOOT": 1.0}),
 } | _same_names(
     {
-        "ShoulderLeft": "LEFT_SHOULDER", "ElbowLeft": "LEFT_ELBOW", "HandLeft": "LEFT_HAND",
-        "ShoulderRight": "RIGHT_SHOULDER", "ElbowRight": "RIGHT_ELBOW",
+        "ShoulderLeft": "LEFT_SHOULDER",
+        "ElbowLeft": "LEFT_ELBOW",
+        "HandLeft": "LEFT_HAND",
+        "ShoulderRight": "RIGHT_SHOULDER",
+        "ElbowRight": "RIGHT_ELBOW",
         "HandRight": "RIGHT_HAND",
-        "HipLeft": "LEFT_HIP", "KneeLeft": "LEFT_KNEE", "AnkleLeft": "LEFT_FOOT",
-        "HipRight": "RIGHT_HIP", "KneeRight": "RIGHT_KNEE", "AnkleRight": "RIGHT_FOOT",
+        "HipLeft": "LEFT_HIP",
+        "KneeLeft": "LEFT_KNEE",
+        "AnkleLeft": "LEFT_FOOT",
+        "HipRight": "RIGHT_HIP",
+        "KneeRight": "RIGHT_KNEE",
+        "AnkleRight": "RIGHT_FOOT",
     }
 )
 
@@ -148,15 +155,26 @@ _NITE_TABLE: dict[str, _Row] = {
 # clavicles start. SPINE_NAVEL plays v1's Spine (the lumbar joint above the pelvis).
 _AZURE_TABLE: dict[str, _Row] = _same_names(
     {
-        "HipCenter": "PELVIS", "Spine": "SPINE_NAVEL", "ShoulderCenter": "NECK", "Head": "HEAD",
-        "ShoulderLeft": "SHOULDER_LEFT", "ElbowLeft": "ELBOW_LEFT",
-        "WristLeft": "WRIST_LEFT", "HandLeft": "HAND_LEFT",
-        "ShoulderRight": "SHOULDER_RIGHT", "ElbowRight": "ELBOW_RIGHT",
-        "WristRight": "WRIST_RIGHT", "HandRight": "HAND_RIGHT",
-        "HipLeft": "HIP_LEFT", "KneeLeft": "KNEE_LEFT",
-        "AnkleLeft": "ANKLE_LEFT", "FootLeft": "FOOT_LEFT",
-        "HipRight": "HIP_RIGHT", "KneeRight": "KNEE_RIGHT",
-        "AnkleRight": "ANKLE_RIGHT", "FootRight": "FOOT_RIGHT",
+        "HipCenter": "PELVIS",
+        "Spine": "SPINE_NAVEL",
+        "ShoulderCenter": "NECK",
+        "Head": "HEAD",
+        "ShoulderLeft": "SHOULDER_LEFT",
+        "ElbowLeft": "ELBOW_LEFT",
+        "WristLeft": "WRIST_LEFT",
+        "HandLeft": "HAND_LEFT",
+        "ShoulderRight": "SHOULDER_RIGHT",
+        "ElbowRight": "ELBOW_RIGHT",
+        "WristRight": "WRIST_RIGHT",
+        "HandRight": "HAND_RIGHT",
+        "HipLeft": "HIP_LEFT",
+        "KneeLeft": "KNEE_LEFT",
+        "AnkleLeft": "ANKLE_LEFT",
+        "FootLeft": "FOOT_LEFT",
+        "HipRight": "HIP_RIGHT",
+        "KneeRight": "KNEE_RIGHT",
+        "AnkleRight": "ANKLE_RIGHT",
+        "FootRight": "FOOT_RIGHT",
     }
 )
 
@@ -198,9 +216,7 @@ def mapping_to_kinect_v1(topology: Topology) -> JointMapping:
     """
     known = (KINECT_V1.name, *_TABLES)
     if topology.name not in known:
-        raise ValueError(
-            f"topology: expected one of {', '.join(known)}, got {topology.name!r}"
-        )
+        raise ValueError(f"topology: expected one of {', '.join(known)}, got {topology.name!r}")
     mapping = _mapping_for(topology.name)
     if mapping.source != topology:
         raise ValueError(
@@ -274,8 +290,12 @@ class AzureConfidence(IntEnum):
 
 
 _AZURE_STATES = np.array(
-    [TrackingState.NOT_TRACKED, TrackingState.INFERRED, TrackingState.TRACKED,
-     TrackingState.TRACKED],
+    [
+        TrackingState.NOT_TRACKED,
+        TrackingState.INFERRED,
+        TrackingState.TRACKED,
+        TrackingState.TRACKED,
+    ],
     dtype=np.uint8,
 )
 

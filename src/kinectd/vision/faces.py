@@ -97,8 +97,11 @@ class HaarFaceDetector:
         """
         if not (math.isfinite(scale_factor) and scale_factor > 1.0):
             raise ValueError(f"scale_factor: expected a finite number > 1, got {scale_factor!r}")
-        if isinstance(min_neighbors, bool) or not isinstance(min_neighbors, int) \
-                or min_neighbors < 0:
+        if (
+            isinstance(min_neighbors, bool)
+            or not isinstance(min_neighbors, int)
+            or min_neighbors < 0
+        ):
             raise ValueError(f"min_neighbors: expected an int >= 0, got {min_neighbors!r}")
         try:
             self._kinds = tuple(FaceKind(k) for k in kinds)
@@ -111,10 +114,14 @@ class HaarFaceDetector:
         self._stop_at_first = stop_at_first
         self._equalize = equalize
         folder = Path(cv2.data.haarcascades if cascade_dir is None else cascade_dir)
-        self._frontal = (_load_cascade(folder / FRONTAL_CASCADE)
-                         if FaceKind.FRONTAL in self._kinds else None)
-        self._profile = (_load_cascade(folder / PROFILE_CASCADE)
-                         if set(self._kinds) - {FaceKind.FRONTAL} else None)
+        self._frontal = (
+            _load_cascade(folder / FRONTAL_CASCADE) if FaceKind.FRONTAL in self._kinds else None
+        )
+        self._profile = (
+            _load_cascade(folder / PROFILE_CASCADE)
+            if set(self._kinds) - {FaceKind.FRONTAL}
+            else None
+        )
 
     @property
     def kinds(self) -> tuple[FaceKind, ...]:
@@ -147,13 +154,16 @@ class HaarFaceDetector:
         if (found and self._stop_at_first) or not search.profiles:
             return [face for face, _ in found]
         left = self._faces(FaceKind.PROFILE_LEFT, gray, region, search)
-        right = (self._faces(FaceKind.PROFILE_RIGHT, np.ascontiguousarray(gray[:, ::-1]),
-                             region, search)
-                 if FaceKind.PROFILE_RIGHT in self._kinds else [])
+        right = (
+            self._faces(FaceKind.PROFILE_RIGHT, np.ascontiguousarray(gray[:, ::-1]), region, search)
+            if FaceKind.PROFILE_RIGHT in self._kinds
+            else []
+        )
         return [face for face, _ in found + _arbitrate(left, right)]
 
-    def _faces(self, kind: FaceKind, image: GrayImage, region: _Region,
-               search: FaceSearch) -> list[tuple[FaceBox, int]]:
+    def _faces(
+        self, kind: FaceKind, image: GrayImage, region: _Region, search: FaceSearch
+    ) -> list[tuple[FaceBox, int]]:
         """One cascade's faces within the size bounds, with their raw-hit counts."""
         if kind not in self._kinds:
             return []
@@ -166,18 +176,20 @@ class HaarFaceDetector:
 
     def _prepare(self, rgb: npt.NDArray[np.uint8], region: _Region) -> GrayImage:
         """The region in grey levels, equalised if asked, resized by the upscale factor."""
-        crop = rgb[region.y0_px:region.y1_px, region.x0_px:region.x1_px]
+        crop = rgb[region.y0_px : region.y1_px, region.x0_px : region.x1_px]
         gray: GrayImage = np.asarray(cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY), dtype=np.uint8)
         if self._equalize:
             gray = np.asarray(cv2.equalizeHist(gray), dtype=np.uint8)
         size = (region.width_up_px, region.height_up_px)
         if size != (gray.shape[1], gray.shape[0]):
-            gray = np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_LINEAR),
-                              dtype=np.uint8)
+            gray = np.asarray(
+                cv2.resize(gray, size, interpolation=cv2.INTER_LINEAR), dtype=np.uint8
+            )
         return gray
 
-    def _run(self, kind: FaceKind, image: GrayImage, search: FaceSearch,
-             scale: float) -> list[tuple[tuple[int, int, int, int], int]]:
+    def _run(
+        self, kind: FaceKind, image: GrayImage, search: FaceSearch, scale: float
+    ) -> list[tuple[tuple[int, int, int, int], int]]:
         """Raw boxes (x, y, w, h) of one cascade in the upscaled region's pixels, with the
         number of raw hits merged into each."""
         cascade = self._frontal if kind is FaceKind.FRONTAL else self._profile
@@ -190,27 +202,35 @@ class HaarFaceDetector:
         if max_px < window_w or min(image.shape) < max(window_w, window_h):
             return []
         boxes, hits = cascade.detectMultiScale2(
-            image, scaleFactor=self._scale_factor, minNeighbors=self._min_neighbors,
-            minSize=(min_px, min_px), maxSize=(max_px, max_px),
+            image,
+            scaleFactor=self._scale_factor,
+            minNeighbors=self._min_neighbors,
+            minSize=(min_px, min_px),
+            maxSize=(max_px, max_px),
         )
         rows = np.asarray(boxes, dtype=np.int64).reshape(-1, 4)
         counts = np.asarray(hits, dtype=np.int64).reshape(-1)
-        return [((int(b[0]), int(b[1]), int(b[2]), int(b[3])), int(n))
-                for b, n in zip(rows, counts, strict=True)]
+        return [
+            ((int(b[0]), int(b[1]), int(b[2]), int(b[3])), int(n))
+            for b, n in zip(rows, counts, strict=True)
+        ]
 
 
-def _arbitrate(left: list[tuple[FaceBox, int]],
-               right: list[tuple[FaceBox, int]]) -> list[tuple[FaceBox, int]]:
+def _arbitrate(
+    left: list[tuple[FaceBox, int]], right: list[tuple[FaceBox, int]]
+) -> list[tuple[FaceBox, int]]:
     """Both profile directions' faces, dropping each that overlaps a stronger opposite one.
 
     Measured on the cameraman at 30-90 px (240 searches): the true direction won every time,
     with 1.2-5x the raw hits of the wrong one, which fired in ~80% of the searches.
     """
+
     def beaten(face: FaceBox, hits: int, others: list[tuple[FaceBox, int]]) -> bool:
         return any(n > hits and _iou(face, o) >= OVERLAP_IOU for o, n in others)
 
-    return ([(f, n) for f, n in left if not beaten(f, n, right)]
-            + [(f, n) for f, n in right if not beaten(f, n, left)])
+    return [(f, n) for f, n in left if not beaten(f, n, right)] + [
+        (f, n) for f, n in right if not beaten(f, n, left)
+    ]
 
 
 def _iou(a: FaceBox, b: FaceBox) -> float:
@@ -254,15 +274,19 @@ class _Region:
     def scale_y(self) -> float:
         return self.height_up_px / (self.y1_px - self.y0_px)
 
-    def to_original(self, box: tuple[int, int, int, int], kind: FaceKind, *,
-                    mirrored: bool) -> FaceBox:
+    def to_original(
+        self, box: tuple[int, int, int, int], kind: FaceKind, *, mirrored: bool
+    ) -> FaceBox:
         """A box (x, y, w, h) in the upscaled (optionally mirrored) region -> image pixels."""
         bx, by, bw, bh = box
         if mirrored:
             bx = self.width_up_px - bx - bw
         return FaceBox(
-            x_px=self.x0_px + round(bx / self.scale_x), y_px=self.y0_px + round(by / self.scale_y),
-            width_px=round(bw / self.scale_x), height_px=round(bh / self.scale_y), kind=kind,
+            x_px=self.x0_px + round(bx / self.scale_x),
+            y_px=self.y0_px + round(by / self.scale_y),
+            width_px=round(bw / self.scale_x),
+            height_px=round(bh / self.scale_y),
+            kind=kind,
         )
 
 
@@ -290,10 +314,17 @@ def _load_cascade(path: Path) -> cv2.CascadeClassifier:
 
 
 def _check_rgb(rgb: object) -> None:
-    if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 \
-            or rgb.shape[2] != 3:
-        got = (f"{rgb.dtype} array of shape {rgb.shape}" if isinstance(rgb, np.ndarray)
-               else type(rgb).__name__)
+    if (
+        not isinstance(rgb, np.ndarray)
+        or rgb.dtype != np.uint8
+        or rgb.ndim != 3
+        or rgb.shape[2] != 3
+    ):
+        got = (
+            f"{rgb.dtype} array of shape {rgb.shape}"
+            if isinstance(rgb, np.ndarray)
+            else type(rgb).__name__
+        )
         raise ValueError(f"rgb: expected an (H, W, 3) uint8 RGB array, got {got}")
 
 
@@ -301,7 +332,9 @@ def _check_search(search: FaceSearch) -> None:
     if search.min_face_px < 1:
         raise ValueError(f"search.min_face_px: expected >= 1, got {search.min_face_px!r}")
     if search.max_face_px < search.min_face_px:
-        raise ValueError(f"search.max_face_px: expected >= min_face_px ({search.min_face_px}),"
-                         f" got {search.max_face_px!r}")
+        raise ValueError(
+            f"search.max_face_px: expected >= min_face_px ({search.min_face_px}),"
+            f" got {search.max_face_px!r}"
+        )
     if not (math.isfinite(search.upscale) and search.upscale > 0.0):
         raise ValueError(f"search.upscale: expected a finite number > 0, got {search.upscale!r}")

@@ -1,0 +1,349 @@
+"""``kinectd fuse``: a recording's frames -> software sync -> the fusion -> a fused recording.
+
+The same code as the live fusion service, at full speed: frames are matched into frame sets
+by their host stamps (kinectd.sync.matcher), each set is fused by a
+:class:`~kinectd.fusion.fuser.Fuser` in the configured mode (``skeleton.unified``), and, for
+the evaluation, by the other mode and the baselines of kinectd.evaluation.baselines
+(``skeleton.select``, ``skeleton.blend``, ``skeleton.mean_facing``,
+``skeleton.confidence_weighted``). The fused recording also keeps every fused capture without
+its images (``frame.<sensor>``), its ground truth when the input had some (``truth.<sensor>``)
+and per set the paper's bounding-box error of every method and sensor (``eval.frame_set``),
+so ``kinectd evaluate`` needs nothing else.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from kinectd import __version__
+from kinectd.evaluation.baselines import confidence_weighted, mean_facing
+from kinectd.evaluation.boxes import body_cloud_world_m, default_half_widths_m
+from kinectd.evaluation.metrics import bbox_error
+from kinectd.fusion.fuser import Fuser
+from kinectd.fusion.params import FusionMode, FusionParams
+from kinectd.fusion.types import (
+    FaceBox,
+    FaceDetector,
+    FaceSearch,
+    SkeletonFlag,
+    Terms,
+    UnifiedSkeleton,
+)
+from kinectd.geometry.camera import transform_points
+from kinectd.geometry.rotations import joint_orientations
+from kinectd.offline.prefetch import Prefetch
+from kinectd.protocol.codec import ProtocolError, decode
+from kinectd.protocol.messages import (
+    FRAME_PREFIX,
+    TRUTH_PREFIX,
+    FrameMessage,
+    FrameSetEvaluation,
+    FusedFrame,
+    SkeletonMessage,
+    TruthMessage,
+    encode_evaluation,
+    encode_frame,
+    encode_skeleton,
+    encode_truth,
+    frame_from_envelope,
+    truth_from_envelope,
+)
+from kinectd.recording.mcap_file import ReadStats, RecordingWriter, read_metadata, read_recording
+from kinectd.skeleton.states import TrackingState
+from kinectd.skeleton.topology import KINECT_V1
+from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+UNIFIED = "unified"
+TRUTH = "truth"
+BASELINES = ("mean_facing", "confidence_weighted")
+
+
+@dataclass(frozen=True)
+class FuseRequest:
+    recording: Path
+    out: Path
+    params: FusionParams
+    baselines: bool = True  # also run the other mode and the baselines, for the evaluation
+    actor_profile_m: Mapping[str, float] | None = None
+    fps: float = 30.0
+
+
+@dataclass(frozen=True)
+class FuseResult:
+    frame_sets: int
+    frames_read: int
+    bad_messages: int
+    wall_s: float
+
+    @property
+    def sets_per_s(self) -> float:
+        return self.frame_sets / self.wall_s if self.wall_s > 0 else float("nan")
+
+
+class SharedDetections:
+    """A face detector shared by several fusers of the same frame set: each (image, search)
+    is detected once. ``new_frame_set`` drops the previous set's results."""
+
+    def __init__(self, detector: FaceDetector) -> None:
+        self._detector = detector
+        self._cache: dict[tuple[int, FaceSearch], list[FaceBox]] = {}
+
+    def new_frame_set(self) -> None:
+        self._cache.clear()
+
+    def detect(self, rgb: npt.NDArray[np.uint8], search: FaceSearch) -> list[FaceBox]:
+        key = (id(rgb), search)
+        if key not in self._cache:
+            self._cache[key] = self._detector.detect(rgb, search)
+        return self._cache[key]
+
+
+def sensor_names(recording: Path) -> list[str]:
+    """The recording's sensors: from its metadata, else in order of first appearance."""
+    listed = read_metadata(recording).get("sensors", "")
+    if listed:
+        return listed.split(",")
+    names: list[str] = []
+    for msg in read_recording(recording, topics=[FRAME_PREFIX]):
+        name = msg.topic[len(FRAME_PREFIX) :]
+        if name not in names:
+            names.append(name)
+    return names
+
+
+@dataclass
+class _Inputs:
+    """What the reader has decoded and not yet used."""
+
+    truths: dict[tuple[str, int], TruthMessage]
+    frames_read: int = 0
+    bad: int = 0
+
+
+def _frames(recording: Path, inputs: _Inputs, stats: ReadStats) -> Iterator[FrameMessage]:
+    """The recording's frames in order; truths are set aside as they pass."""
+    for rec in read_recording(recording, topics=[FRAME_PREFIX, TRUTH_PREFIX], stats=stats):
+        try:
+            env = decode(rec.parts)
+            if rec.topic.startswith(TRUTH_PREFIX):
+                truth = truth_from_envelope(env)
+                inputs.truths[(truth.sensor, truth.seq)] = truth
+                continue
+            frame = frame_from_envelope(env)
+        except ProtocolError as exc:
+            inputs.bad += 1
+            log.warning("%s: dropped a bad message: %s", recording, exc)
+            continue
+        inputs.frames_read += 1
+        yield frame
+
+
+def _world_joints(
+    frames: Sequence[FrameMessage | None],
+) -> tuple[FloatArray, npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
+    """(C, J, 3) world joints (NaN where absent), (C, J) states, (C,) skeleton present."""
+    j = KINECT_V1.num_joints
+    joints = np.full((len(frames), j, 3), np.nan)
+    states = np.zeros((len(frames), j), dtype=np.uint8)
+    valid = np.zeros(len(frames), dtype=np.bool_)
+    for c, f in enumerate(frames):
+        if f is None or not f.skeleton_valid:
+            continue
+        joints[c] = transform_points(f.calibration.world_from_sensor, f.joints_m.astype(np.float64))
+        states[c] = f.states
+        valid[c] = True
+    return joints, states, valid
+
+
+def _baseline_skeleton(
+    like: UnifiedSkeleton,
+    positions: FloatArray,
+    weights_jc: FloatArray,
+    states: npt.NDArray[np.uint8],
+) -> UnifiedSkeleton:
+    """A baseline's positions in the unified message's form (sources: largest weight)."""
+    contributing = weights_jc.T > 0  # (C, J)
+    best_state = np.where(contributing, states, 0).max(axis=0).astype(np.uint8)
+    source = np.where(weights_jc.max(axis=1) > 0, weights_jc.argmax(axis=1), -1).astype(np.int16)
+    finite = np.all(np.isfinite(positions), axis=-1)
+    return replace(
+        like,
+        positions_m=positions,
+        orientations_xyzw=joint_orientations(positions, KINECT_V1),
+        states=np.where(finite, best_state, TrackingState.NOT_TRACKED).astype(np.uint8),
+        source=source,
+        weights=weights_jc,
+        joint_flags=np.zeros(KINECT_V1.num_joints, dtype=np.uint8),
+        flags=SkeletonFlag.NONE,
+        terms=Terms(float("nan"), float("nan"), float("nan"), float("nan")),
+        normal_sources={},
+    )
+
+
+class _Job:
+    """The fusers, the output file and the per-set bookkeeping of one ``kinectd fuse`` run."""
+
+    def __init__(
+        self,
+        request: FuseRequest,
+        sensors: Sequence[str],
+        writer: RecordingWriter,
+        detector: FaceDetector | None,
+    ) -> None:
+        self.request = request
+        self.sensors = list(sensors)
+        self.writer = writer
+        self.shared = SharedDetections(detector) if detector is not None else None
+        mode = request.params.mode
+        self.fusers: dict[str, Fuser] = {UNIFIED: self._fuser(request.params)}
+        if request.baselines:
+            other = FusionMode.BLEND if mode is FusionMode.SELECT else FusionMode.SELECT
+            self.fusers[other.value] = self._fuser(replace(request.params, mode=other))
+        self.half_widths_m = default_half_widths_m()
+        self.seq = 0
+
+    def _fuser(self, params: FusionParams) -> Fuser:
+        return Fuser(
+            params, face_detector=self.shared, actor_profile_m=self.request.actor_profile_m
+        )
+
+    def fuse(self, matched: MatchedSet) -> None:
+        present = matched.frames
+        sensor_frames = [m.to_sensor_frame() for m in present]
+        if self.shared is not None:
+            self.shared.new_frame_set()
+        results = {name: fuser.step(sensor_frames) for name, fuser in self.fusers.items()}
+        unified = results[UNIFIED]
+        if self.request.baselines:
+            results[self.request.params.mode.value] = unified
+            results.update(self._baselines(unified, present))
+        self._write(matched, results)
+        self.seq += 1
+
+    def _baselines(
+        self, unified: UnifiedSkeleton, present: Sequence[FrameMessage]
+    ) -> dict[str, UnifiedSkeleton]:
+        joints, states, valid = _world_joints(present)
+        facing = np.array([m.sensor in unified.facing for m in present], dtype=np.bool_)
+        pos_f, w_f = mean_facing(joints, states, facing & valid)
+        pos_c, w_c = confidence_weighted(joints, states, valid)
+        return {
+            "mean_facing": _baseline_skeleton(unified, pos_f, w_f, states),
+            "confidence_weighted": _baseline_skeleton(unified, pos_c, w_c, states),
+        }
+
+    def _bbox(
+        self, matched: MatchedSet, results: Mapping[str, UnifiedSkeleton]
+    ) -> dict[str, float]:
+        present = matched.frames
+        views = []
+        for m in present:
+            if m.depth_mm is not None and m.player_index is not None:
+                views.append((m.depth_mm, m.player_index, m.calibration))
+        if not views:
+            return {}
+        cloud = body_cloud_world_m(views)
+        out = {
+            name: bbox_error(s.positions_m, cloud, self.half_widths_m)
+            for name, s in results.items()
+        }
+        joints, _, valid = _world_joints(present)
+        for c, m in enumerate(present):
+            if valid[c]:
+                out[f"sensor:{m.sensor}"] = bbox_error(joints[c], cloud, self.half_widths_m)
+        truths = [t.joints_world_m for t in matched.truths if t is not None]
+        if truths and len(truths) == len(present):
+            # The floor of the metric: what the boxes of the true skeleton leave outside.
+            out[TRUTH] = bbox_error(np.mean(truths, axis=0), cloud, self.half_widths_m)
+        return out
+
+    def _write(self, matched: MatchedSet, results: Mapping[str, UnifiedSkeleton]) -> None:
+        present = matched.frames
+        stamp_ns = max(m.host_ts_ns for m in present)
+        fused = tuple(FusedFrame(m.sensor, m.seq, m.host_ts_ns) for m in present)
+        for m, truth in zip(present, matched.truths, strict=True):
+            self.writer.write(encode_frame(m.without_images()), stamp_ns)
+            if truth is not None:
+                self.writer.write(encode_truth(truth), stamp_ns)
+        for name, skeleton in results.items():
+            msg = SkeletonMessage(name, self.seq, stamp_ns, 0, fused, skeleton)
+            self.writer.write(encode_skeleton(msg), stamp_ns)
+        if self.request.baselines:
+            ideal = self.fusers[UNIFIED].bone_lengths.ideal_lengths_m()
+            evaluation = FrameSetEvaluation(
+                self.seq, self._bbox(matched, results), tuple(ideal.tolist())
+            )
+            self.writer.write(encode_evaluation(evaluation), stamp_ns)
+
+
+@dataclass(frozen=True)
+class MatchedSet:
+    """One frame set as the recording gave it: its captures (sensor order) and their truths."""
+
+    frames: list[FrameMessage]
+    truths: list[TruthMessage | None]
+
+
+def matched_sets(
+    recording: Path, sensors: Sequence[str], fps: float, inputs: _Inputs | None = None
+) -> Iterator[MatchedSet]:
+    """The recording's frames matched into frame sets by host stamp, in time order."""
+    inputs = inputs if inputs is not None else _Inputs(truths={})
+    stats = ReadStats()
+    period_ns = round(1e9 / fps)
+    matcher: FrameSetMatcher[FrameMessage] = FrameSetMatcher(
+        MatcherParams(
+            sensors=tuple(sensors),
+            tolerance_ns=period_ns // 2,
+            # Offline, frames arrive in stamp order: one period is enough to know a sensor
+            # has nothing more for a set.
+            wait_budget_ns=period_ns,
+            frame_period_ns=period_ns,
+        )
+    )
+
+    def emit(frame_set: FrameSet[FrameMessage]) -> MatchedSet:
+        members = [frame_set.frames[n] for n in sensors if n in frame_set.frames]
+        truths = [inputs.truths.pop((m.sensor, m.seq), None) for m in members]
+        return MatchedSet(members, truths)
+
+    with Prefetch(_frames(recording, inputs, stats)) as frames:
+        for frame in frames:
+            for frame_set in matcher.push(frame.sensor, frame.host_ts_ns, frame, frame.host_ts_ns):
+                yield emit(frame_set)
+    for frame_set in matcher.flush():
+        yield emit(frame_set)
+    inputs.bad += stats.bad_messages
+
+
+def run_fuse(request: FuseRequest, detector: FaceDetector | None) -> FuseResult:
+    """Fuse ``request.recording`` into ``request.out``."""
+    started = time.perf_counter()
+    sensors = sensor_names(request.recording)
+    if not sensors:
+        raise ValueError(f"{request.recording}: no frame.<sensor> messages to fuse")
+    inputs = _Inputs(truths={})
+    metadata = {
+        "generator": f"kinectd {__version__} fuse",
+        "source": str(request.recording),
+        "mode": request.params.mode.value,
+        "sensors": ",".join(sensors),
+        **{f"source.{k}": v for k, v in read_metadata(request.recording).items()},
+    }
+    with RecordingWriter(request.out, metadata=metadata) as writer:
+        job = _Job(request, sensors, writer, detector)
+        for matched in matched_sets(request.recording, sensors, request.fps, inputs):
+            job.fuse(matched)
+    elapsed_s = time.perf_counter() - started
+    return FuseResult(job.seq, inputs.frames_read, inputs.bad, elapsed_s)

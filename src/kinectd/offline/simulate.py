@@ -1,0 +1,100 @@
+"""``kinectd simulate``: a simulated multi-Kinect session written as a recording.
+
+The recording holds what the bus would carry, per capture in arrival order: the sensor's
+``frame.<sensor>`` message and the simulator's ``truth.<sensor>`` ground truth, with the run's
+parameters in the file's metadata. Seeded: the same arguments give the same messages.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kinectd import __version__
+from kinectd.config import Config
+from kinectd.fusion.types import SensorCalibration
+from kinectd.protocol.messages import encode_frame, encode_truth
+from kinectd.recording.mcap_file import RecordingWriter
+from kinectd.sim.clocks import SensorClock, random_clock
+from kinectd.sim.rig import ring_rig, sensor_names
+from kinectd.sim.session import SessionOptions, simulate_session
+from kinectd.sim.truth import load_truth, path_radius_m
+
+log = logging.getLogger(__name__)
+
+# Closer than this to a ring sensor the actor leaves the Kinect's 0.8 m minimum range.
+_MIN_CLEARANCE_M = 0.9
+
+
+@dataclass(frozen=True)
+class SimulateRequest:
+    motion: str
+    out: Path
+    seconds: float | None = None
+    start_s: float = 0.0  # into a BVH file
+    sensors: int | None = None  # None: the config's sensors
+    seed: int = 0
+    with_rgb: bool = True
+    with_depth: bool = True
+
+
+@dataclass(frozen=True)
+class SimulateResult:
+    captures: int
+    seconds: float
+    wall_s: float
+
+
+def _rig(request: SimulateRequest, cfg: Config) -> tuple[list[SensorCalibration], list[str]]:
+    if request.sensors is not None:
+        return ring_rig(request.sensors), sensor_names(request.sensors)
+    return [s.calibration() for s in cfg.sensors], [s.name for s in cfg.sensors]
+
+
+def _clocks(names: Sequence[str], rng: np.random.Generator) -> list[SensorClock]:
+    return [random_clock(rng) for _ in names]
+
+
+def run_simulate(request: SimulateRequest, cfg: Config) -> SimulateResult:
+    """Simulate and write ``request.out``; returns counts and the wall time taken."""
+    started = time.perf_counter()
+    track = load_truth(request.motion, request.seconds, start_s=request.start_s)
+    rig, names = _rig(request, cfg)
+    ring = min(float(np.hypot(c.position_m[0], c.position_m[2])) for c in rig)
+    if path_radius_m(track) > ring - _MIN_CLEARANCE_M:
+        log.warning(
+            "%s: the actor goes %.2f m from the centre; sensors at %.2f m lose it at close range",
+            track.source,
+            path_radius_m(track),
+            ring,
+        )
+    rng = np.random.default_rng(request.seed)
+    clocks = _clocks(names, rng)
+    options = SessionOptions(with_rgb=request.with_rgb, with_depth=request.with_depth)
+    metadata = {
+        "generator": f"kinectd {__version__} simulate",
+        "motion": request.motion,
+        "seconds": f"{track.duration_s:.6f}",
+        "start_s": f"{request.start_s:.6f}",
+        "seed": str(request.seed),
+        "sensors": ",".join(names),
+    }
+    count = 0
+    with RecordingWriter(request.out, metadata=metadata) as writer:
+        for capture in simulate_session(
+            track.times_s, track.joints_world_m, rig, names, clocks, rng, options
+        ):
+            stamp_ns = capture.frame.host_ts_ns
+            # Truth first: a reader that fuses a set as soon as its last frame arrives has
+            # that frame's truth already.
+            writer.write(encode_truth(capture.truth), stamp_ns)
+            writer.write(encode_frame(capture.frame), stamp_ns)
+            count += 1
+            if count % 200 == 0:
+                log.info("%s: %d captures", request.out, count)
+    return SimulateResult(count, track.duration_s, time.perf_counter() - started)

@@ -1,0 +1,499 @@
+"""The protocol's message types and their mapping onto the envelope (kinectd.protocol.codec).
+
+Topics: ``frame.<sensor>`` (one capture of one sensor), ``truth.<sensor>`` (the simulator's
+ground truth of that capture), ``skeleton.<method>`` (a fused skeleton: ``unified`` live;
+offline also ``select``, ``blend`` and the evaluation baselines).
+
+Clocks: ``device_ts_us`` is the sensor's own (wrapping, uint32) clock; ``host_ts_ns`` the
+capturing host's monotonic clock; ``wall_ts_ns`` its UTC wall clock; ``exposure_ns`` (truth
+only) the simulator's true exposure instant on the host monotonic clock.
+
+Shapes: J joints, C sensors, H x W pixels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from kinectd.fusion.types import (
+    SensorCalibration,
+    SensorFrame,
+    SkeletonFlag,
+    Terms,
+    UnifiedSkeleton,
+)
+from kinectd.geometry.camera import Intrinsics
+from kinectd.protocol.codec import Envelope, Part, ProtocolError, decode, encode
+
+FloatArray = npt.NDArray[np.float64]
+
+FRAME_PREFIX = "frame."
+TRUTH_PREFIX = "truth."
+SKELETON_PREFIX = "skeleton."
+UNIFIED_TOPIC = "skeleton.unified"
+TOPOLOGY_KINECT_V1 = "kinect_v1"
+
+
+def frame_topic(sensor: str) -> str:
+    return FRAME_PREFIX + sensor
+
+
+def truth_topic(sensor: str) -> str:
+    return TRUTH_PREFIX + sensor
+
+
+def skeleton_topic(method: str) -> str:
+    return SKELETON_PREFIX + method
+
+
+# ---------------------------------------------------------------- field access with reasons
+
+
+def _get(env: Envelope, key: str, kind: type | tuple[type, ...], optional: bool = False) -> Any:
+    if key not in env.header:
+        if optional:
+            return None
+        raise ProtocolError(f"{env.topic}: header lacks {key!r}")
+    value = env.header[key]
+    if value is None and optional:
+        return None
+    ok = isinstance(value, kind) and not (isinstance(value, bool) and bool not in _as_tuple(kind))
+    if not ok:
+        raise ProtocolError(f"{env.topic}: header {key!r} = {value!r}, expected {_kind_name(kind)}")
+    return value
+
+
+def _as_tuple(kind: type | tuple[type, ...]) -> tuple[type, ...]:
+    return kind if isinstance(kind, tuple) else (kind,)
+
+
+def _kind_name(kind: type | tuple[type, ...]) -> str:
+    return " or ".join(k.__name__ for k in _as_tuple(kind))
+
+
+def _number(env: Envelope, key: str) -> float:
+    return float(_get(env, key, (int, float)))
+
+
+def _optional_array(
+    env: Envelope, name: str, shape: tuple[int | None, ...], dtype: str
+) -> npt.NDArray[Any] | None:
+    return _array(env, name, shape, dtype) if name in env.arrays else None
+
+
+def _array(env: Envelope, name: str, shape: tuple[int | None, ...], dtype: str) -> npt.NDArray[Any]:
+    """The named buffer, checked against a shape (None = any length) and dtype."""
+    a = env.arrays.get(name)
+    if a is None:
+        raise ProtocolError(f"{env.topic}: buffer {name!r} missing")
+    if a.dtype.str != dtype:
+        raise ProtocolError(f"{env.topic}: buffer {name!r} is {a.dtype.str}, expected {dtype}")
+    if len(a.shape) != len(shape) or any(
+        want is not None and got != want for got, want in zip(a.shape, shape, strict=True)
+    ):
+        pretty = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ProtocolError(f"{env.topic}: buffer {name!r} has shape {a.shape}, expected {pretty}")
+    return a
+
+
+def _matrix4(env: Envelope, key: str) -> FloatArray:
+    value = _get(env, key, list)
+    m = np.asarray(value, dtype=np.float64) if _is_numeric_grid(value) else None
+    if m is None or m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise ProtocolError(f"{env.topic}: header {key!r} must be a finite 4x4 list of rows")
+    return m
+
+
+def _is_numeric_grid(value: object) -> bool:
+    return isinstance(value, list) and all(
+        isinstance(row, list)
+        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in row)
+        for row in value
+    )
+
+
+def _intrinsics_fields(k: Intrinsics) -> dict[str, Any]:
+    return {
+        "fx_px": k.fx_px,
+        "fy_px": k.fy_px,
+        "cx_px": k.cx_px,
+        "cy_px": k.cy_px,
+        "width_px": k.width_px,
+        "height_px": k.height_px,
+    }
+
+
+def _intrinsics(env: Envelope, key: str) -> Intrinsics:
+    value = _get(env, key, dict)
+    try:
+        floats = [float(value[k]) for k in ("fx_px", "fy_px", "cx_px", "cy_px")]
+        width, height = int(value["width_px"]), int(value["height_px"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ProtocolError(
+            f"{env.topic}: header {key!r} must hold fx_px, fy_px, cx_px, cy_px, width_px, "
+            f"height_px numbers ({exc})"
+        ) from exc
+    if width <= 0 or height <= 0 or not all(np.isfinite(floats)) or min(floats[:2]) <= 0:
+        raise ProtocolError(f"{env.topic}: header {key!r} has impossible values {value!r}")
+    fx, fy, cx, cy = floats
+    return Intrinsics(fx, fy, cx, cy, width, height)
+
+
+def _expect_topic(env: Envelope, prefix: str) -> str:
+    if not env.topic.startswith(prefix) or len(env.topic) == len(prefix):
+        raise ProtocolError(f"topic {env.topic!r}: expected {prefix}<name>")
+    return env.topic[len(prefix) :]
+
+
+# ---------------------------------------------------------------- frames
+
+
+@dataclass(frozen=True)
+class FrameMessage:
+    """One capture of one sensor (topic ``frame.<sensor>``).
+
+    ``joints_m`` (J, 3) float32 in the sensor frame (NaN unknown), ``states`` (J,) uint8
+    TrackingState, ``depth_mm`` (H, W) uint16 (0 = no reading), ``rgb`` (H, W, 3) uint8,
+    ``player_index`` (H, W) uint8 on the depth grid (0 = background, k = the k-th user, as
+    the Kinect SDK's depth stream carries it; absent where the driver has no segmentation).
+    """
+
+    sensor: str
+    seq: int
+    frame_index: int
+    device_ts_us: int
+    host_ts_ns: int
+    wall_ts_ns: int
+    joints_m: npt.NDArray[np.float32]
+    states: npt.NDArray[np.uint8]
+    calibration: SensorCalibration
+    skeleton_valid: bool = True
+    depth_mm: npt.NDArray[np.uint16] | None = None
+    rgb: npt.NDArray[np.uint8] | None = None
+    player_index: npt.NDArray[np.uint8] | None = None
+    topology: str = TOPOLOGY_KINECT_V1
+
+    @property
+    def topic(self) -> str:
+        return frame_topic(self.sensor)
+
+    def without_images(self) -> FrameMessage:
+        """The same capture with only the skeleton (what an offline fusion result keeps)."""
+        return replace(self, depth_mm=None, rgb=None, player_index=None)
+
+    def to_sensor_frame(self, clock_offset_ns: int = 0) -> SensorFrame:
+        """The fusion's view: joints as float64, stamped on the fusion host's clock (us)."""
+        return SensorFrame(
+            sensor=self.sensor,
+            joints_m=self.joints_m.astype(np.float64),
+            states=self.states,
+            calibration=self.calibration,
+            timestamp_us=(self.host_ts_ns + clock_offset_ns) // 1000,
+            depth_mm=self.depth_mm,
+            rgb=self.rgb,
+            skeleton_valid=self.skeleton_valid,
+        )
+
+
+def encode_frame(msg: FrameMessage) -> list[bytes]:
+    cal = msg.calibration
+    header = {
+        "kind": "frame",
+        "sensor": msg.sensor,
+        "seq": msg.seq,
+        "frame_index": msg.frame_index,
+        "device_ts_us": msg.device_ts_us,
+        "host_ts_ns": msg.host_ts_ns,
+        "wall_ts_ns": msg.wall_ts_ns,
+        "topology": msg.topology,
+        "skeleton_valid": msg.skeleton_valid,
+        "depth_intrinsics": _intrinsics_fields(cal.depth),
+        "rgb_intrinsics": _intrinsics_fields(cal.rgb),
+        "world_from_sensor": cal.world_from_sensor.tolist(),
+        "rgb_from_depth": cal.rgb_from_depth.tolist(),
+    }
+    arrays: dict[str, npt.NDArray[Any]] = {
+        "joints_m": np.asarray(msg.joints_m, dtype=np.float32),
+        "states": np.asarray(msg.states, dtype=np.uint8),
+    }
+    if msg.depth_mm is not None:
+        arrays["depth_mm"] = np.asarray(msg.depth_mm, dtype=np.uint16)
+    if msg.rgb is not None:
+        arrays["rgb"] = np.asarray(msg.rgb, dtype=np.uint8)
+    if msg.player_index is not None:
+        arrays["player_index"] = np.asarray(msg.player_index, dtype=np.uint8)
+    return encode(frame_topic(msg.sensor), header, arrays)
+
+
+def frame_from_envelope(env: Envelope) -> FrameMessage:
+    sensor = _expect_topic(env, FRAME_PREFIX)
+    if _get(env, "sensor", str) != sensor:
+        raise ProtocolError(f"{env.topic}: header sensor {env.header['sensor']!r} != topic")
+    joints = _array(env, "joints_m", (None, 3), "<f4")
+    states = _array(env, "states", (joints.shape[0],), "|u1")
+    depth_k = _intrinsics(env, "depth_intrinsics")
+    rgb_k = _intrinsics(env, "rgb_intrinsics")
+    depth = _optional_array(env, "depth_mm", (depth_k.height_px, depth_k.width_px), "<u2")
+    rgb = _optional_array(env, "rgb", (rgb_k.height_px, rgb_k.width_px, 3), "|u1")
+    player = _optional_array(env, "player_index", (depth_k.height_px, depth_k.width_px), "|u1")
+    return FrameMessage(
+        sensor=sensor,
+        seq=_get(env, "seq", int),
+        frame_index=_get(env, "frame_index", int),
+        device_ts_us=_get(env, "device_ts_us", int),
+        host_ts_ns=_get(env, "host_ts_ns", int),
+        wall_ts_ns=_get(env, "wall_ts_ns", int),
+        joints_m=joints,
+        states=states,
+        calibration=SensorCalibration(
+            depth=depth_k,
+            rgb=rgb_k,
+            world_from_sensor=_matrix4(env, "world_from_sensor"),
+            rgb_from_depth=_matrix4(env, "rgb_from_depth"),
+        ),
+        skeleton_valid=_get(env, "skeleton_valid", bool),
+        depth_mm=depth,
+        rgb=rgb,
+        player_index=player,
+        topology=_get(env, "topology", str),
+    )
+
+
+def decode_frame(parts: Sequence[Part]) -> FrameMessage:
+    return frame_from_envelope(decode(parts))
+
+
+# ---------------------------------------------------------------- ground truth
+
+
+@dataclass(frozen=True)
+class TruthMessage:
+    """The true pose at one sensor capture (topic ``truth.<sensor>``; simulator only).
+
+    ``seq`` is the capture's ``FrameMessage.seq``; ``joints_world_m`` (J, 3) float64.
+    """
+
+    sensor: str
+    seq: int
+    exposure_ns: int
+    joints_world_m: FloatArray
+
+
+def encode_truth(msg: TruthMessage) -> list[bytes]:
+    header = {"kind": "truth", "sensor": msg.sensor, "seq": msg.seq, "exposure_ns": msg.exposure_ns}
+    arrays = {"joints_world_m": np.asarray(msg.joints_world_m, dtype=np.float64)}
+    return encode(truth_topic(msg.sensor), header, arrays)
+
+
+def truth_from_envelope(env: Envelope) -> TruthMessage:
+    sensor = _expect_topic(env, TRUTH_PREFIX)
+    return TruthMessage(
+        sensor=sensor,
+        seq=_get(env, "seq", int),
+        exposure_ns=_get(env, "exposure_ns", int),
+        joints_world_m=_array(env, "joints_world_m", (None, 3), "<f8"),
+    )
+
+
+# ---------------------------------------------------------------- fused skeletons
+
+
+@dataclass(frozen=True)
+class FusedFrame:
+    """One capture that went into a fused skeleton."""
+
+    sensor: str
+    seq: int
+    host_ts_ns: int
+
+
+@dataclass(frozen=True)
+class SkeletonMessage:
+    """A fused skeleton (topic ``skeleton.<method>``): the UnifiedSkeleton and its provenance.
+
+    ``seq`` counts the publisher's skeletons; ``host_ts_ns`` is when it was made (fusion host
+    monotonic clock); ``fused`` the captures it was made from; ``latency_ns`` the time from
+    the newest fused capture's host stamp to publication.
+    """
+
+    method: str
+    seq: int
+    host_ts_ns: int
+    latency_ns: int
+    fused: tuple[FusedFrame, ...]
+    skeleton: UnifiedSkeleton
+
+
+def encode_skeleton(msg: SkeletonMessage) -> list[bytes]:
+    s = msg.skeleton
+    header = {
+        "kind": "skeleton",
+        "method": msg.method,
+        "seq": msg.seq,
+        "host_ts_ns": msg.host_ts_ns,
+        "latency_ns": msg.latency_ns,
+        "timestamp_us": s.timestamp_us,
+        "topology": TOPOLOGY_KINECT_V1,
+        "fused": [[f.sensor, f.seq, f.host_ts_ns] for f in msg.fused],
+        "flags": int(s.flags),
+        "stale": s.stale,
+        "sensors": list(s.sensors),
+        "facing": list(s.facing),
+        "faces_detected": list(s.faces_detected),
+        "heading_world": [float(x) for x in s.heading_world],
+        "terms": {"phi": s.terms.phi, "psi": s.terms.psi, "omega": s.terms.omega, "f": s.terms.f},
+        "normal_sources": dict(s.normal_sources),
+    }
+    arrays: dict[str, npt.NDArray[Any]] = {
+        "positions_m": np.asarray(s.positions_m, dtype=np.float32),
+        "orientations_xyzw": np.asarray(s.orientations_xyzw, dtype=np.float32),
+        "states": np.asarray(s.states, dtype=np.uint8),
+        "source": np.asarray(s.source, dtype=np.int16),
+        "joint_flags": np.asarray(s.joint_flags, dtype=np.uint8),
+        "weights": np.asarray(s.weights, dtype=np.float32),
+    }
+    return encode(skeleton_topic(msg.method), header, arrays)
+
+
+def _str_list(env: Envelope, key: str) -> tuple[str, ...]:
+    value = _get(env, key, list)
+    if not all(isinstance(x, str) for x in value):
+        raise ProtocolError(f"{env.topic}: header {key!r} must be a list of strings")
+    return tuple(value)
+
+
+def _fused(env: Envelope) -> tuple[FusedFrame, ...]:
+    out = []
+    for item in _get(env, "fused", list):
+        if not (
+            isinstance(item, list)
+            and len(item) == 3
+            and isinstance(item[0], str)
+            and all(isinstance(x, int) for x in item[1:])
+        ):
+            raise ProtocolError(f"{env.topic}: 'fused' entries must be [sensor, seq, host_ts_ns]")
+        out.append(FusedFrame(item[0], item[1], item[2]))
+    return tuple(out)
+
+
+def _terms(env: Envelope) -> Terms:
+    value = _get(env, "terms", dict)
+    try:
+        return Terms(*(float(value[k]) for k in ("phi", "psi", "omega", "f")))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ProtocolError(f"{env.topic}: 'terms' must hold phi, psi, omega, f") from exc
+
+
+def _skeleton(env: Envelope) -> UnifiedSkeleton:
+    positions = _array(env, "positions_m", (None, 3), "<f4")
+    j = positions.shape[0]
+    sensors = _str_list(env, "sensors")
+    heading = np.asarray(_get(env, "heading_world", list), dtype=np.float64)
+    if heading.shape != (3,):
+        raise ProtocolError(f"{env.topic}: 'heading_world' must be 3 numbers")
+    sources = _get(env, "normal_sources", dict)
+    return UnifiedSkeleton(
+        timestamp_us=_get(env, "timestamp_us", int),
+        positions_m=positions.astype(np.float64),
+        orientations_xyzw=_array(env, "orientations_xyzw", (j, 4), "<f4").astype(np.float64),
+        states=_array(env, "states", (j,), "|u1"),
+        source=_array(env, "source", (j,), "<i2"),
+        weights=_array(env, "weights", (j, len(sensors)), "<f4").astype(np.float64),
+        joint_flags=_array(env, "joint_flags", (j,), "|u1"),
+        flags=SkeletonFlag(_get(env, "flags", int)),
+        sensors=sensors,
+        facing=_str_list(env, "facing"),
+        heading_world=heading,
+        terms=_terms(env),
+        normal_sources={str(k): int(v) for k, v in sources.items()},
+        faces_detected=_str_list(env, "faces_detected"),
+    )
+
+
+def skeleton_from_envelope(env: Envelope) -> SkeletonMessage:
+    method = _expect_topic(env, SKELETON_PREFIX)
+    return SkeletonMessage(
+        method=method,
+        seq=_get(env, "seq", int),
+        host_ts_ns=_get(env, "host_ts_ns", int),
+        latency_ns=_get(env, "latency_ns", int),
+        fused=_fused(env),
+        skeleton=_skeleton(env),
+    )
+
+
+# ---------------------------------------------------------------- offline evaluation samples
+
+EVAL_TOPIC = "eval.frame_set"
+
+
+@dataclass(frozen=True)
+class FrameSetEvaluation:
+    """Ground-truth-free measurements of one fused frame set (topic ``eval.frame_set``).
+
+    Written by ``kinectd fuse`` beside the ``skeleton.<method>`` messages of the same ``seq``:
+    ``bbox_error`` per method or ``sensor:<name>`` (the paper's Eq. 5, a fraction) and the
+    fusion's current ideal bone lengths (B,) in ``KINECT_V1.bones`` order.
+    """
+
+    seq: int
+    bbox_error: dict[str, float]
+    ideal_bone_lengths_m: tuple[float, ...]
+
+
+def encode_evaluation(msg: FrameSetEvaluation) -> list[bytes]:
+    header = {
+        "kind": "eval",
+        "seq": msg.seq,
+        "bbox_error": {k: float(v) for k, v in msg.bbox_error.items()},
+        "ideal_bone_lengths_m": [float(x) for x in msg.ideal_bone_lengths_m],
+    }
+    return encode(EVAL_TOPIC, header)
+
+
+def evaluation_from_envelope(env: Envelope) -> FrameSetEvaluation:
+    if env.topic != EVAL_TOPIC:
+        raise ProtocolError(f"topic {env.topic!r}: expected {EVAL_TOPIC}")
+    bbox = _get(env, "bbox_error", dict)
+    ideal = _get(env, "ideal_bone_lengths_m", list)
+    try:
+        return FrameSetEvaluation(
+            seq=_get(env, "seq", int),
+            bbox_error={str(k): float(v) for k, v in bbox.items()},
+            ideal_bone_lengths_m=tuple(float(x) for x in ideal),
+        )
+    except (TypeError, ValueError) as exc:
+        raise ProtocolError(f"{env.topic}: bbox_error / ideal_bone_lengths_m not numbers") from exc
+
+
+Message = FrameMessage | TruthMessage | SkeletonMessage | FrameSetEvaluation
+
+
+def message_from_envelope(env: Envelope) -> Message:
+    """Decode any known topic; ProtocolError for an unknown one."""
+    if env.topic.startswith(FRAME_PREFIX):
+        return frame_from_envelope(env)
+    if env.topic.startswith(TRUTH_PREFIX):
+        return truth_from_envelope(env)
+    if env.topic.startswith(SKELETON_PREFIX):
+        return skeleton_from_envelope(env)
+    if env.topic == EVAL_TOPIC:
+        return evaluation_from_envelope(env)
+    raise ProtocolError(
+        f"topic {env.topic!r}: unknown (expected frame., truth., skeleton. or {EVAL_TOPIC})"
+    )
+
+
+def encode_message(msg: Message) -> list[bytes]:
+    if isinstance(msg, FrameMessage):
+        return encode_frame(msg)
+    if isinstance(msg, TruthMessage):
+        return encode_truth(msg)
+    if isinstance(msg, SkeletonMessage):
+        return encode_skeleton(msg)
+    return encode_evaluation(msg)

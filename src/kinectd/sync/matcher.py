@@ -1,0 +1,555 @@
+"""Frame-set matching: group free-running sensors' frames into sets taken at nearly one instant.
+
+Every Kinect free-runs at ~30 fps with its own phase and drift and loses frames; each capture
+process stamps its frames with its host's monotonic clock. :class:`FrameSetMatcher` groups
+those frames into :class:`FrameSet` s (at most one frame per sensor) for the fusion worker. It
+is pure: no threads, sockets or clocks of its own; the time of the caller (``now_ns``) comes in
+as an argument.
+
+Clock: every time here is an integer number of nanoseconds on the fusion host's monotonic
+clock. A sensor's stamp ``ts_ns`` is brought onto it by adding
+``MatcherParams.clock_offsets_ns[sensor]`` (0 for sensors on the fusion host); every
+timestamp the matcher reports is such a corrected stamp.
+
+Grouping rule (a slot grid with per-sensor phases):
+
+* Slots. The matcher keeps a grid of slots, one per frame period ``P``
+  (``frame_period_ns``); slot k has a centre ``r_k``, which is the ``reference_ns`` of the
+  set it yields. The grid starts from the sensors' first frames and after each emitted set
+  it is re-centred on the midpoint (midrange) of the sensors' phases, so ``r_k`` is the
+  middle of the instants the sensors expose at; it does not jump when a sensor is missing.
+* Phases. Each sensor has a phase ``phi``: where its frames fall relative to a slot centre,
+  learned from its first frame, then smoothed (the mean of its first 64 frames' offsets, then
+  an exponential average with gain 1/64), so host jitter hardly moves it and drift is
+  followed.
+* Assignment. A frame of sensor s belongs to the slot whose *expected time for s*,
+  ``r_k + phi_s``, is nearest: its window is ``[r_k + phi_s - P/2, r_k + phi_s + P/2)``. A
+  sensor's windows tile its time line, so each frame falls into exactly one slot and a
+  sensor's neighbouring frames can never share a set: a dropped frame leaves its sensor
+  missing from that set. Because the window is centred on the sensor's own expected time,
+  jitter up to nearly half a period is absorbed, whatever the other sensors' phases; two
+  sensors 16 ms apart at 30 fps (the tolerance edge of a "nearest reference" rule) pair the
+  same way frame after frame. A frame of a sensor without a phase (new, or back after a long
+  silence) joins the slot whose centre is nearest and sets the phase.
+* Tolerance. A set's member lies within ``tolerance_ns`` of ``reference_ns``; a frame of the
+  slot farther out is dropped (``frames_dropped_tolerance``). A second frame of one sensor in
+  one slot keeps the one nearer the reference (``frames_dropped_duplicate``).
+* The cut. Where one slot ends and the next begins should be the widest gap between the
+  sensors' phases (on the circle of one period): the first slot puts it there. Later it
+  moves only when a gap between phases inside a slot is wider than the gap across the cut
+  by more than an eighth of a period (4 ms at 30 fps; drift slowly reorders the gaps); the
+  sensors after that gap then move to the next slot (one set goes out without them). The
+  margin, far above the smoothed phases' noise, keeps the cut still at near ties (two
+  sensors half a period apart, or phases spread evenly), so sets never alternate between
+  two pairings. A sensor that (re)acquires a phase lets the cut be chosen afresh.
+* Emission, in increasing ``reference_ns``. A slot is emitted as soon as every live sensor
+  has delivered its frame for it or a later frame (so none of its frames can still come),
+  otherwise once ``now_ns >= reference_ns + wait_budget_ns``. A sensor is live while its
+  newest stamp is no older than ``absent_after_ns`` before the slot's centre (sensors not
+  yet heard from count from the first frame); an absent sensor is not waited for, so a
+  stalled sensor delays a few sets by the budget and then none. Its phase is kept through
+  short absences and forgotten after ``relearn_phase_after_ns`` of silence. The grid itself
+  is laid once every sensor has sent a frame or the budget has passed since the earliest
+  one; as the first centre may precede that frame by up to half a period, the first set
+  alone may leave up to half a period past its budget.
+* Late frames. A frame falling into a slot that has already been emitted (or passed empty)
+  is dropped: as a duplicate if its sensor is in that set, else as late. A stamp not newer
+  than its sensor's newest stamp (a clock that went back) is dropped as backwards.
+
+Determinism: decisions depend only on the frames' corrected stamps, never on the order in
+which different sensors' frames arrive, as long as each set is complete or final before it
+times out: if every frame arrives less than ``wait_budget_ns - P`` after its stamp and no
+sensor goes absent, any interleaving that keeps each sensor's own order, with ``now_ns`` the
+newest stamp seen, yields the same sets as the stamp-ordered replay.
+
+Limitations:
+
+* All sensors run at ``frame_period_ns`` (or a whole multiple of it); clock offsets are
+  constant.
+* A sensor coming back from an absence is not waited for until its first frame is in, so
+  that frame is dropped as late if the live sensors completed its set first.
+* With phases spread over most of the period (four sensors evenly spaced) the outermost
+  frames sit near ``+-tolerance_ns`` of the reference and jitter drops a few per cent of
+  them (``frames_dropped_tolerance``); a sensor whose clock restarts within
+  ``relearn_phase_after_ns`` at a new phase is followed only at the smoothing's pace.
+* The first frames fix the first cut from single samples: with 3 ms jitter and two sensors
+  near a tie it may start on the looser pairing and move once as the phases settle.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import operator
+from collections import deque
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Generic, TypeVar
+
+from kinectd.validation import ParamError, check_range
+
+T = TypeVar("T")
+
+DEFAULT_FRAME_PERIOD_NS = 33_333_333  # 30 fps
+DEFAULT_TOLERANCE_NS = 16_666_667  # half a 30 fps period
+DEFAULT_WAIT_BUDGET_NS = 50_000_000
+DEFAULT_ABSENT_AFTER_NS = 100_000_000  # three periods: one lost frame is not an absence
+DEFAULT_RELEARN_PHASE_AFTER_NS = 1_000_000_000  # a capture process restarts in seconds
+
+# Phase smoothing: the phase is the mean of a sensor's first frames' offsets, then an
+# exponential average moving by 1/64 of each deviation. That cuts 3 ms host jitter on two
+# sensors to ~0.4 ms in their phase difference, far below the cut's margin, while lagging
+# +-50 ppm drift (3 us per frame) by only ~0.2 ms.
+_PHASE_GAIN_DIV = 64
+# The cut moves only for a gap wider than the current one by an eighth of a period, far above
+# the smoothed phases' noise, so jitter cannot make sets alternate between two cuts.
+_RECUT_MARGIN_DIV = 8
+
+
+def _check_int(key: str, value: object, *, low: int, high: int | None = None) -> None:
+    """Raise ParamError unless ``value`` is an int (not a bool) within ``[low, high]``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        bounds = f" >= {low}" + (f" and <= {high}" if high is not None else "")
+        raise ParamError(key, f"an integer{bounds}", value)
+    check_range(key, value, low=low, high=high)
+
+
+def _checked_sensors(value: object) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, Iterable):
+        raise ParamError("sensors", "a tuple of sensor names", value)
+    names = tuple(value)
+    if not names:
+        raise ParamError("sensors", "at least one sensor name", value)
+    if not all(isinstance(name, str) and name for name in names):
+        raise ParamError("sensors", "non-empty strings", value)
+    if len(set(names)) != len(names):
+        raise ParamError("sensors", "distinct names", value)
+    return names
+
+
+def _checked_offsets(value: object, sensors: tuple[str, ...]) -> dict[str, int]:
+    if not isinstance(value, Mapping):
+        raise ParamError("clock_offsets_ns", "a mapping of sensor name to integer ns", value)
+    offsets: dict[str, int] = {}
+    for name, offset in value.items():
+        if name not in sensors:
+            raise ParamError("clock_offsets_ns", f"keys among the sensors {sensors}", name)
+        if isinstance(offset, bool) or not isinstance(offset, int):
+            raise ParamError(f"clock_offsets_ns.{name}", "an integer number of ns", offset)
+        offsets[name] = offset
+    return offsets
+
+
+@dataclass(frozen=True)
+class MatcherParams:
+    """How frames are grouped into sets.
+
+    * ``sensors``: the configured sensors' names, in the order sets list them.
+    * ``tolerance_ns``: a set's members lie within this of its ``reference_ns``; default half
+      a 30 fps period.
+    * ``wait_budget_ns``: how long after a set's reference the matcher waits for missing
+      live sensors before emitting what it has (``now_ns >= reference_ns + wait_budget_ns``).
+    * ``clock_offsets_ns``: added to a sensor's stamps to bring them onto the fusion host's
+      clock (sensors captured on other hosts); missing sensors get 0.
+    * ``min_sensors``: sets with fewer frames are discarded (counted, not emitted).
+    * ``frame_period_ns``: the sensors' nominal frame period (the slot spacing).
+    * ``absent_after_ns``: a sensor whose newest stamp is this much older than a slot's
+      centre is absent: not waited for. At least one period.
+    * ``relearn_phase_after_ns``: a sensor silent this long has its phase forgotten and
+      learned afresh from its next frame (a restarted capture process exposes at another
+      phase); shorter gaps (burst drops, USB hiccups) keep it. At least ``absent_after_ns``.
+    """
+
+    sensors: tuple[str, ...]
+    tolerance_ns: int = DEFAULT_TOLERANCE_NS
+    wait_budget_ns: int = DEFAULT_WAIT_BUDGET_NS
+    clock_offsets_ns: Mapping[str, int] = field(default_factory=dict)
+    min_sensors: int = 1
+    frame_period_ns: int = DEFAULT_FRAME_PERIOD_NS
+    absent_after_ns: int = DEFAULT_ABSENT_AFTER_NS
+    relearn_phase_after_ns: int = DEFAULT_RELEARN_PHASE_AFTER_NS
+
+    def __post_init__(self) -> None:
+        sensors = _checked_sensors(self.sensors)
+        _check_int("frame_period_ns", self.frame_period_ns, low=2)
+        _check_int("tolerance_ns", self.tolerance_ns, low=1, high=self.frame_period_ns)
+        _check_int("wait_budget_ns", self.wait_budget_ns, low=0)
+        _check_int("absent_after_ns", self.absent_after_ns, low=self.frame_period_ns)
+        _check_int("relearn_phase_after_ns", self.relearn_phase_after_ns, low=self.absent_after_ns)
+        _check_int("min_sensors", self.min_sensors, low=1, high=len(sensors))
+        offsets = _checked_offsets(self.clock_offsets_ns, sensors)
+        # Own immutable copies: a caller's list or dict changed later must not change us.
+        object.__setattr__(self, "sensors", sensors)
+        object.__setattr__(self, "clock_offsets_ns", MappingProxyType(offsets))
+
+
+@dataclass(frozen=True)
+class FrameSet(Generic[T]):
+    """Frames of several sensors taken at nearly the same instant.
+
+    * ``reference_ns``: the set's time (fusion host clock): its slot's centre.
+    * ``frames``: sensor name -> item, in the configured sensor order.
+    * ``timestamps_ns``: sensor name -> the frame's corrected stamp, each within
+      ``tolerance_ns`` of ``reference_ns``.
+    * ``missing``: the configured sensors without a frame here, in configured order.
+    """
+
+    reference_ns: int
+    frames: Mapping[str, T]
+    timestamps_ns: Mapping[str, int]
+    missing: tuple[str, ...]
+
+    @property
+    def complete(self) -> bool:
+        """Every configured sensor contributed."""
+        return not self.missing
+
+
+@dataclass
+class MatcherStats:
+    """What happened to the pushed frames (counts since the matcher was made).
+
+    Every pushed frame ends up in exactly one of: ``frames_matched``, a ``frames_dropped_*``
+    counter, ``frames_unknown_sensor``, or still pending.
+    """
+
+    frames_pushed: int = 0
+    frames_matched: int = 0  # in an emitted set
+    sets_emitted: int = 0
+    complete_sets: int = 0  # emitted with every configured sensor
+    frames_dropped_late: int = 0  # fell into a slot already emitted or passed
+    frames_dropped_duplicate: int = 0  # a second frame of its sensor for one set
+    frames_dropped_backwards: int = 0  # stamp not newer than its sensor's newest
+    frames_dropped_tolerance: int = 0  # farther than tolerance_ns from its set's reference
+    frames_dropped_sparse: int = 0  # in a set discarded for having < min_sensors frames
+    sets_discarded_sparse: int = 0
+    frames_unknown_sensor: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame(Generic[T]):
+    ts_ns: int  # corrected stamp
+    item: T
+
+
+@dataclass(slots=True)
+class _Track(Generic[T]):
+    """One sensor's pending frames (stamp order) and what the matcher knows of it."""
+
+    index: int  # position in MatcherParams.sensors: breaks ties deterministically
+    queue: deque[_Frame[T]] = field(default_factory=deque)
+    phase_ns: int | None = None  # expected offset from a slot centre; None: not known
+    phase_samples: int = 0  # frames averaged into phase_ns, up to _PHASE_GAIN_DIV
+    newest_ns: int | None = None  # newest accepted stamp
+    start_ns: int | None = None  # where its window in the next slot begins (earlier: late)
+    last_used_ns: int | None = None  # stamp of its frame in the last slot it filled
+    fresh: bool = False  # phase just learned from one frame: the cut is re-chosen freely
+
+    def restart_phase(self, phase_ns: int | None) -> None:
+        """Forget the learned phase; start again from ``phase_ns`` (one frame's offset)."""
+        self.phase_ns = phase_ns
+        self.phase_samples = 0
+
+
+@dataclass(slots=True)
+class _Survey:
+    """A slot's state: where each sensor's window ends, who has frames in it, who is awaited."""
+
+    ends_ns: dict[str, int]  # sensor -> end (exclusive) of its window in this slot
+    counts: dict[str, int]  # sensor -> frames queued in its window (1 unless duplicated)
+    waiting: bool  # a live sensor has nothing queued, so its frame may still come
+    next_offset: int | None  # slots ahead to the first queued frame beyond this slot
+
+
+def _round_div(value: int, divisor: int) -> int:
+    """``value / divisor`` rounded to the nearest integer (halves up), in integers."""
+    return (value + divisor // 2) // divisor
+
+
+class FrameSetMatcher(Generic[T]):
+    """Groups several sensors' frames into :class:`FrameSet` s; see the module docstring.
+
+    ``push`` a frame as it arrives, ``poll`` when time passes without frames (to emit sets
+    whose wait budget has run out), ``flush`` at the end of a stream. Each returns the sets
+    that became ready, in increasing ``reference_ns``. Offline (a recording replayed at full
+    speed), pass each frame's own stamp as ``now_ns``.
+    """
+
+    def __init__(self, params: MatcherParams) -> None:
+        self._params = params
+        self._period_ns = params.frame_period_ns
+        self._half_ns = params.frame_period_ns // 2
+        self._tracks: dict[str, _Track[T]] = {
+            name: _Track(index=i) for i, name in enumerate(params.sensors)
+        }
+        self._next_ref_ns: int | None = None  # centre of the next slot; None before the first
+        self._origin_ns = 0  # the first slot's centre: "last heard" of sensors never heard
+        self._stats = MatcherStats()
+
+    @property
+    def params(self) -> MatcherParams:
+        return self._params
+
+    @property
+    def stats(self) -> MatcherStats:
+        """A snapshot of the counters."""
+        return dataclasses.replace(self._stats)
+
+    @property
+    def pending_frames(self) -> int:
+        """Frames accepted but not yet emitted or dropped."""
+        return sum(len(track.queue) for track in self._tracks.values())
+
+    def push(self, sensor: str, ts_ns: int, item: T, now_ns: int) -> list[FrameSet[T]]:
+        """Add one frame (stamp ``ts_ns`` on its sensor's clock) and emit the sets now ready.
+
+        ``now_ns`` is the fusion host's current time. A frame of an unknown sensor, or with a
+        stamp not newer than its sensor's previous one, is dropped and counted.
+        """
+        self._stats.frames_pushed += 1
+        self._enqueue(sensor, operator.index(ts_ns), item)
+        return self._drain(operator.index(now_ns), final=False)
+
+    def poll(self, now_ns: int) -> list[FrameSet[T]]:
+        """Emit the sets whose wait budget has run out by ``now_ns`` (and any now ready)."""
+        return self._drain(operator.index(now_ns), final=False)
+
+    def flush(self) -> list[FrameSet[T]]:
+        """End of stream: emit every pending frame's set, in time order, waiting for nothing."""
+        return self._drain(0, final=True)
+
+    def _enqueue(self, sensor: str, ts_ns: int, item: T) -> None:
+        track = self._tracks.get(sensor) if isinstance(sensor, str) else None
+        if track is None:
+            self._stats.frames_unknown_sensor += 1
+            return
+        corrected_ns = ts_ns + self._params.clock_offsets_ns.get(sensor, 0)
+        # Each queue stays in stamp order; a restarted or stepped clock is not trusted.
+        if track.newest_ns is not None and corrected_ns <= track.newest_ns:
+            self._stats.frames_dropped_backwards += 1
+            return
+        track.newest_ns = corrected_ns
+        track.queue.append(_Frame(corrected_ns, item))
+
+    def _drain(self, now_ns: int, *, final: bool) -> list[FrameSet[T]]:
+        """Emit (or pass, if empty) slots in grid order while they are ready."""
+        emitted: list[FrameSet[T]] = []
+        if self._next_ref_ns is None and not self._start_grid(now_ns, final=final):
+            return emitted
+        ref_ns = self._next_ref_ns
+        while ref_ns is not None and self.pending_frames:
+            survey = self._survey(ref_ns)
+            timed_out = final or now_ns >= ref_ns + self._params.wait_budget_ns
+            if survey.waiting and not timed_out:
+                break
+            if survey.counts:
+                frame_set = self._emit(ref_ns, survey)
+                if frame_set is not None:
+                    emitted.append(frame_set)
+            else:
+                jump = self._empty_jump(ref_ns, survey, now_ns, final=final)
+                if jump is None:
+                    break
+                self._pass(ref_ns, survey, jump)
+            ref_ns = self._next_ref_ns
+        return emitted
+
+    def _start_grid(self, now_ns: int, *, final: bool) -> bool:
+        """Acquire the grid once no frame earlier than the earliest queued one can still come.
+
+        The sensors whose first frame lies within a period of the earliest frame get their
+        phases from it and the cut goes straight to the widest gap between them; the first
+        slot is centred on them.
+        """
+        heads = {name: t.queue[0].ts_ns for name, t in self._tracks.items() if t.queue}
+        if not heads:
+            return False
+        earliest_ns = min(heads.values())
+        everyone_queued = len(heads) == len(self._tracks)
+        if not (final or everyone_queued or now_ns >= earliest_ns + self._params.wait_budget_ns):
+            return False
+        for name, head_ns in heads.items():
+            if head_ns < earliest_ns + self._period_ns:
+                self._tracks[name].restart_phase(head_ns - earliest_ns)
+        self._next_ref_ns = earliest_ns
+        self._origin_ns = earliest_ns
+        self._retune_grid(margin_ns=0)
+        return True
+
+    def _survey(self, ref_ns: int) -> _Survey:
+        """Drop frames of passed slots, then see where each sensor stands for slot ``ref_ns``."""
+        survey = _Survey(ends_ns={}, counts={}, waiting=False, next_offset=None)
+        for name, track in self._tracks.items():
+            self._drop_passed(track, track.start_ns)
+            if track.phase_ns is None and track.queue:
+                self._phase_from_head(track, ref_ns)
+            # A sensor still without a phase has nothing queued before this slot's end.
+            end_ns = ref_ns + (track.phase_ns or 0) + self._half_ns
+            survey.ends_ns[name] = end_ns
+            if not track.queue:
+                survey.waiting = survey.waiting or self._is_live(track, ref_ns)
+                continue
+            count = self._count_before(track.queue, end_ns)
+            if count:
+                survey.counts[name] = count
+                continue
+            offset = 1 + (track.queue[0].ts_ns - end_ns) // self._period_ns
+            if survey.next_offset is None or offset < survey.next_offset:
+                survey.next_offset = offset
+        return survey
+
+    def _phase_from_head(self, track: _Track[T], ref_ns: int) -> None:
+        """Give a sensor without a phase the offset of its first queued frame from the nearest
+        slot centre, once that frame is not beyond slot ``ref_ns``."""
+        offset_ns = track.queue[0].ts_ns - ref_ns
+        if offset_ns >= self._half_ns:
+            return  # its slot is yet to come: the grid may still move before it does
+        phase_ns = (offset_ns + self._half_ns) % self._period_ns - self._half_ns
+        track.restart_phase(phase_ns)
+        track.fresh = True
+        # A frame nearest an earlier slot's centre belongs to a slot already passed.
+        self._drop_passed(track, ref_ns + phase_ns - self._half_ns)
+
+    def _drop_passed(self, track: _Track[T], start_ns: int | None) -> None:
+        """Drop queued frames before ``start_ns``: they fall into slots already passed."""
+        while start_ns is not None and track.queue and track.queue[0].ts_ns < start_ns:
+            frame = track.queue.popleft()
+            last_ns = track.last_used_ns
+            if last_ns is not None and abs(frame.ts_ns - last_ns) < self._half_ns:
+                self._stats.frames_dropped_duplicate += 1
+            else:
+                self._stats.frames_dropped_late += 1
+
+    @staticmethod
+    def _count_before(queue: deque[_Frame[T]], end_ns: int) -> int:
+        count = 0
+        for frame in queue:
+            if frame.ts_ns >= end_ns:
+                break
+            count += 1
+        return count
+
+    def _is_live(self, track: _Track[T], ref_ns: int) -> bool:
+        return self._heard_ns(track) >= ref_ns - self._params.absent_after_ns
+
+    def _heard_ns(self, track: _Track[T]) -> int:
+        """Its newest stamp; the grid's origin for a sensor never heard from."""
+        return track.newest_ns if track.newest_ns is not None else self._origin_ns
+
+    def _empty_jump(self, ref_ns: int, survey: _Survey, now_ns: int, *, final: bool) -> int | None:
+        """How many slots an empty slot's grid may advance; None: nothing to advance to.
+
+        Never past a slot whose frames may still come (a live sensor is awaited and the slot
+        has not timed out), so passing the empty slots cannot make any frame late.
+        """
+        jump = survey.next_offset
+        if survey.waiting and not final:
+            budget_ns = self._params.wait_budget_ns
+            first_open = (now_ns - budget_ns - ref_ns) // self._period_ns + 1
+            jump = first_open if jump is None else min(jump, first_open)
+        return jump
+
+    def _emit(self, ref_ns: int, survey: _Survey) -> FrameSet[T] | None:
+        """Take slot ``ref_ns``'s frames, move the grid on, and build its set."""
+        frames: dict[str, T] = {}
+        stamps_ns: dict[str, int] = {}
+        for name, track in self._tracks.items():
+            count = survey.counts.get(name, 0)
+            if not count:
+                continue
+            frame = self._take(track, count, ref_ns)
+            self._learn_phase(track, frame.ts_ns, ref_ns)
+            track.last_used_ns = frame.ts_ns
+            if abs(frame.ts_ns - ref_ns) > self._params.tolerance_ns:
+                self._stats.frames_dropped_tolerance += 1
+                continue
+            frames[name] = frame.item
+            stamps_ns[name] = frame.ts_ns
+        self._pass(ref_ns, survey, 1)
+        fresh = any(track.fresh for track in self._tracks.values())
+        # A phase learned from one frame may have picked the wrong side of the cut.
+        self._retune_grid(margin_ns=0 if fresh else self._period_ns // _RECUT_MARGIN_DIV)
+        for track in self._tracks.values():
+            track.fresh = False
+        return self._make_set(ref_ns, frames, stamps_ns)
+
+    def _take(self, track: _Track[T], count: int, ref_ns: int) -> _Frame[T]:
+        """Pop a sensor's ``count`` frames of one slot; keep the one nearest the centre."""
+        frames = [track.queue.popleft() for _ in range(count)]
+        kept = min(frames, key=lambda f: (abs(f.ts_ns - ref_ns), f.ts_ns))
+        self._stats.frames_dropped_duplicate += count - 1
+        return kept
+
+    @staticmethod
+    def _learn_phase(track: _Track[T], ts_ns: int, ref_ns: int) -> None:
+        """Fold a frame's offset from its slot centre into its sensor's phase."""
+        offset_ns = ts_ns - ref_ns
+        phase_ns = track.phase_ns
+        if phase_ns is None:
+            track.restart_phase(offset_ns)
+            phase_ns = offset_ns
+        track.phase_samples = min(track.phase_samples + 1, _PHASE_GAIN_DIV)
+        track.phase_ns = phase_ns + _round_div(offset_ns - phase_ns, track.phase_samples)
+
+    def _pass(self, ref_ns: int, survey: _Survey, slots: int) -> None:
+        """Move the grid ``slots`` slots on from ``ref_ns``; frames before it are now late."""
+        skipped_ns = (slots - 1) * self._period_ns
+        for name, track in self._tracks.items():
+            track.start_ns = survey.ends_ns[name] + skipped_ns
+        forget_before_ns = ref_ns + skipped_ns - self._params.relearn_phase_after_ns
+        for track in self._tracks.values():
+            if track.phase_ns is not None and self._heard_ns(track) < forget_before_ns:
+                track.restart_phase(None)  # it may come back at another phase: re-learn it
+        self._next_ref_ns = ref_ns + slots * self._period_ns
+
+    def _retune_grid(self, margin_ns: int) -> None:
+        """Move the cut if a gap wider by ``margin_ns`` exists, then centre the next slot on the
+        phases (the sensors' expected times stay where they are)."""
+        phased = sorted(
+            (track.phase_ns, track.index, track)
+            for track in self._tracks.values()
+            if track.phase_ns is not None
+        )
+        if not phased or self._next_ref_ns is None:
+            return
+        phases_ns = self._recut([phase_ns for phase_ns, _, _ in phased], margin_ns)
+        # Centre on the midrange; a shift of a period or more back would reorder the sets.
+        shift_ns = max((min(phases_ns) + max(phases_ns)) // 2, 1 - self._period_ns)
+        self._next_ref_ns += shift_ns
+        for (_, _, track), phase_ns in zip(phased, phases_ns, strict=True):
+            track.phase_ns = phase_ns - shift_ns
+
+    def _recut(self, phases_ns: list[int], margin_ns: int) -> list[int]:
+        """The sorted phases, with those after the widest inner gap moved a period back (to the
+        next slot) if that gap is wider than the gap across the cut by more than ``margin_ns``.
+        """
+        if len(phases_ns) < 2:
+            return phases_ns
+        gaps_ns = [b - a for a, b in itertools.pairwise(phases_ns)]
+        widest = max(range(len(gaps_ns)), key=lambda i: (gaps_ns[i], -i))
+        across_ns = self._period_ns - (phases_ns[-1] - phases_ns[0])
+        if gaps_ns[widest] <= across_ns + margin_ns:
+            return phases_ns
+        cut = widest + 1
+        return phases_ns[:cut] + [phase_ns - self._period_ns for phase_ns in phases_ns[cut:]]
+
+    def _make_set(
+        self, ref_ns: int, frames: dict[str, T], stamps_ns: dict[str, int]
+    ) -> FrameSet[T] | None:
+        if not frames:
+            return None
+        if len(frames) < self._params.min_sensors:
+            self._stats.sets_discarded_sparse += 1
+            self._stats.frames_dropped_sparse += len(frames)
+            return None
+        missing = tuple(name for name in self._params.sensors if name not in frames)
+        self._stats.sets_emitted += 1
+        self._stats.frames_matched += len(frames)
+        self._stats.complete_sets += not missing
+        return FrameSet(
+            reference_ns=ref_ns,
+            frames=MappingProxyType(frames),
+            timestamps_ns=MappingProxyType(stamps_ns),
+            missing=missing,
+        )

@@ -1,0 +1,181 @@
+"""Wire protocol v1: envelope codec and message types (kinectd.protocol)."""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+
+from kinectd.fusion.types import SensorCalibration, SkeletonFlag, Terms, UnifiedSkeleton
+from kinectd.geometry.camera import look_at
+from kinectd.protocol.codec import (
+    PROTOCOL_MAJOR,
+    ProtocolError,
+    decode,
+    encode,
+    join_payload,
+    split_payload,
+)
+from kinectd.protocol.messages import (
+    FrameMessage,
+    FrameSetEvaluation,
+    FusedFrame,
+    SkeletonMessage,
+    TruthMessage,
+    decode_frame,
+    encode_message,
+    message_from_envelope,
+)
+from kinectd.skeleton.states import TrackingState
+
+
+def _frame(with_images: bool = True) -> FrameMessage:
+    rng = np.random.default_rng(3)
+    cal = SensorCalibration(world_from_sensor=look_at(np.array([0.0, 1.0, 2.5]), np.zeros(3)))
+    return FrameMessage(
+        sensor="k1",
+        seq=41,
+        frame_index=43,
+        device_ts_us=4_294_967_000,
+        host_ts_ns=1_234_567_890_123,
+        wall_ts_ns=1_767_225_600_000_000_000,
+        joints_m=rng.normal(size=(20, 3)).astype(np.float32),
+        states=np.full(20, TrackingState.TRACKED, dtype=np.uint8),
+        calibration=cal,
+        skeleton_valid=True,
+        depth_mm=rng.integers(0, 4000, (480, 640)).astype(np.uint16) if with_images else None,
+        rgb=rng.integers(0, 255, (480, 640, 3)).astype(np.uint8) if with_images else None,
+        player_index=(rng.random((480, 640)) < 0.1).astype(np.uint8) if with_images else None,
+    )
+
+
+def _skeleton() -> UnifiedSkeleton:
+    rng = np.random.default_rng(4)
+    return UnifiedSkeleton(
+        timestamp_us=99,
+        positions_m=rng.normal(size=(20, 3)),
+        orientations_xyzw=np.tile([0.0, 0.0, 0.0, 1.0], (20, 1)),
+        states=np.full(20, 2, dtype=np.uint8),
+        source=np.arange(20, dtype=np.int16) % 3,
+        weights=np.eye(3)[np.arange(20) % 3],
+        joint_flags=np.zeros(20, dtype=np.uint8),
+        flags=SkeletonFlag.HEADING_AMBIGUOUS,
+        sensors=("k0", "k1", "k2"),
+        facing=("k0", "k1"),
+        heading_world=np.array([0.0, 0.0, 1.0]),
+        terms=Terms(1.0, 2.0, 3.0, 4.5),
+        normal_sources={"depth": 12, "skeleton": 8},
+        faces_detected=("k0",),
+    )
+
+
+def test_frame_round_trip_is_exact() -> None:
+    msg = _frame()
+    back = decode_frame(encode_message(msg))
+    assert back.sensor == "k1" and back.seq == 41 and back.device_ts_us == msg.device_ts_us
+    np.testing.assert_array_equal(back.joints_m, msg.joints_m)
+    np.testing.assert_array_equal(back.depth_mm, msg.depth_mm)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(back.rgb, msg.rgb)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(back.player_index, msg.player_index)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(
+        back.calibration.world_from_sensor, msg.calibration.world_from_sensor
+    )
+    assert back.calibration.depth == msg.calibration.depth
+
+
+def test_frame_without_images_has_only_two_buffers() -> None:
+    parts = encode_message(_frame().without_images())
+    assert len(parts) == 4  # topic, header, joints, states
+    assert decode_frame(parts).depth_mm is None
+
+
+def test_skeleton_round_trip() -> None:
+    s = _skeleton()
+    msg = SkeletonMessage("unified", 7, 10, 5, (FusedFrame("k0", 1, 2), FusedFrame("k1", 3, 4)), s)
+    back = message_from_envelope(decode(encode_message(msg)))
+    assert isinstance(back, SkeletonMessage)
+    assert back.fused == msg.fused and back.method == "unified"
+    np.testing.assert_allclose(back.skeleton.positions_m, s.positions_m, atol=1e-6)
+    assert back.skeleton.flags == SkeletonFlag.HEADING_AMBIGUOUS
+    assert back.skeleton.facing == ("k0", "k1") and back.skeleton.terms == s.terms
+    np.testing.assert_array_equal(back.skeleton.source, s.source)
+
+
+def test_truth_and_evaluation_round_trip() -> None:
+    t = TruthMessage("k2", 5, 123, np.arange(60, dtype=np.float64).reshape(20, 3))
+    back = message_from_envelope(decode(encode_message(t)))
+    assert isinstance(back, TruthMessage)
+    np.testing.assert_array_equal(back.joints_world_m, t.joints_world_m)
+    e = FrameSetEvaluation(3, {"unified": 0.01, "sensor:k0": 0.2}, (0.1,) * 19)
+    assert message_from_envelope(decode(encode_message(e))) == e
+
+
+def test_payload_split_restores_the_wire_parts() -> None:
+    parts = encode_message(_frame())
+    assert split_payload("frame.k1", join_payload(parts)) == parts
+
+
+def test_payload_cut_short_is_rejected() -> None:
+    payload = join_payload(encode_message(_frame()))
+    with pytest.raises(ProtocolError, match="ends inside buffer"):
+        split_payload("frame.k1", payload[:-10])
+    with pytest.raises(ProtocolError, match="bytes after the last buffer"):
+        split_payload("frame.k1", payload + b"x")
+
+
+def test_unknown_major_version_rejected() -> None:
+    parts = encode("frame.k0", {"seq": 1})
+    header = msgpack.unpackb(parts[1])
+    header["v"] = [PROTOCOL_MAJOR + 1, 0]
+    with pytest.raises(ProtocolError, match="major version"):
+        decode([parts[0], msgpack.packb(header)])
+
+
+def test_newer_minor_version_with_extra_keys_is_read() -> None:
+    parts = encode_message(_frame(with_images=False))
+    header = msgpack.unpackb(parts[1])
+    header["v"] = [PROTOCOL_MAJOR, 99]
+    header["some_future_key"] = {"x": 1}
+    back = decode_frame([parts[0], msgpack.packb(header), *parts[2:]])
+    assert back.seq == 41
+
+
+def test_short_buffer_and_bad_shape_rejected() -> None:
+    parts = encode_message(_frame(with_images=False))
+    with pytest.raises(ProtocolError, match="buffer 'joints_m' has 236 bytes"):
+        decode([*parts[:2], parts[2][:-4], parts[3]])
+    with pytest.raises(ProtocolError, match="describes 2 buffers, message has 1"):
+        decode(parts[:3])
+    header = {k: v for k, v in msgpack.unpackb(parts[1]).items() if k not in ("v", "buffers")}
+    bad = encode("frame.k1", header, {"joints_m": np.zeros((20, 2), np.float32)})
+    with pytest.raises(ProtocolError, match=r"'joints_m' has shape \(20, 2\), expected \(\*, 3\)"):
+        decode_frame(bad)
+
+
+def test_header_field_of_wrong_type_is_named() -> None:
+    parts = encode_message(_frame(with_images=False))
+    header = msgpack.unpackb(parts[1])
+    header["seq"] = "forty-one"
+    with pytest.raises(ProtocolError, match="'seq'"):
+        decode_frame([parts[0], msgpack.packb(header), *parts[2:]])
+
+
+def test_not_msgpack_header_rejected() -> None:
+    with pytest.raises(ProtocolError, match="not a msgpack map"):
+        decode([b"frame.k0", b"\xc1"])
+
+
+def test_big_endian_arrays_travel_little_endian() -> None:
+    a = np.arange(6, dtype=">f4").reshape(2, 3)
+    env = decode(encode("x.y", {}, {"a": a}))
+    assert env.arrays["a"].dtype.str == "<f4"
+    np.testing.assert_array_equal(env.arrays["a"], a)
+
+
+def test_reserved_header_keys_and_bad_topics_rejected() -> None:
+    with pytest.raises(ProtocolError, match="reserved"):
+        encode("a.b", {"v": 1})
+    with pytest.raises(ProtocolError, match="topic"):
+        encode("has space", {})
+    with pytest.raises(ProtocolError, match="cannot travel"):
+        encode("a.b", {}, {"x": np.zeros(2, dtype=np.complex64)})
