@@ -474,6 +474,11 @@ def _per_bone(columns: list[FloatArray], *, pct: bool = False) -> list[list[str]
     return rows
 
 
+def bone_misfit(real: Stats, sim: Stats) -> float:
+    """RMS over bones of log(sim / real) median bone-length std (0 = the same pattern)."""
+    return float(np.sqrt(np.mean(np.log(sim.median_bone_std() / real.median_bone_std()) ** 2)))
+
+
 def report_bones(real: Real, sims: Mapping[str, Sim]) -> list[str]:
     r = real.stats["all"]
     b, a = sims["before"].stats, sims["after"].stats
@@ -483,6 +488,12 @@ def report_bones(real: Real, sims: Mapping[str, Sim]) -> list[str]:
         ["bone", "real", "sim before", "sim after", "sim after side"],
         _per_bone([s.median_bone_std() for s in cols]),
     )
+    lines += [
+        "",
+        "Misfit, RMS over bones of log(sim std / real std): "
+        f"before {bone_misfit(r, b['facing']):.3f}, after {bone_misfit(r, a['facing']):.3f} "
+        "(0.1 = typically 10 % off).",
+    ]
     lines += ["", "CV = std / mean (%):", ""]
     lines += _table(
         ["bone", "real", "sim before", "sim after", "sim after side"],
@@ -673,7 +684,10 @@ def report_failures(sims: Mapping[str, Sim]) -> list[str]:
             ]
         )
     return [
-        "### Simulated failures (facing band)",
+        "### Simulated failures",
+        "",
+        "States and skeleton validity in the facing band; bursts and losses started per "
+        "sensor-minute over all frames of the three motions.",
         "",
         *_table(
             [

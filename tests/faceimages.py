@@ -60,7 +60,8 @@ def mirrored(face: SourceFace) -> SourceFace:
     width = face.image.shape[1]
     swap = {"profile_right": "profile_left", "profile_left": "profile_right"}
     return SourceFace(
-        np.ascontiguousarray(face.image[:, ::-1]), (width - x - w, y, w, h),
+        np.ascontiguousarray(face.image[:, ::-1]),
+        (width - x - w, y, w, h),
         swap.get(face.kind, face.kind),
     )
 
@@ -69,16 +70,23 @@ def background(seed: int = 0) -> RGBImage:
     """A faceless 480 x 640 RGB background: a smooth colour gradient with mild noise."""
     rng = np.random.default_rng(seed)
     v, u = np.mgrid[0:IMAGE_HEIGHT_PX, 0:IMAGE_WIDTH_PX].astype(np.float64)
-    base = np.stack([90 + 60 * u / IMAGE_WIDTH_PX, 110 + 40 * v / IMAGE_HEIGHT_PX,
-                     140 - 50 * u / IMAGE_WIDTH_PX], axis=2)
+    base = np.stack(
+        [
+            90 + 60 * u / IMAGE_WIDTH_PX,
+            110 + 40 * v / IMAGE_HEIGHT_PX,
+            140 - 50 * u / IMAGE_WIDTH_PX,
+        ],
+        axis=2,
+    )
     noisy = base + rng.normal(0.0, 6.0, base.shape)
     return np.clip(noisy, 0, 255).astype(np.uint8)
 
 
 def textured_background() -> RGBImage:
     """A faceless real photograph (the rocket, NASA, public domain) resized to 480 x 640."""
-    return _to_uint8(resize(skimage.data.rocket(), (IMAGE_HEIGHT_PX, IMAGE_WIDTH_PX, 3),
-                            anti_aliasing=True))
+    return _to_uint8(
+        resize(skimage.data.rocket(), (IMAGE_HEIGHT_PX, IMAGE_WIDTH_PX, 3), anti_aliasing=True)
+    )
 
 
 def composite(
@@ -119,13 +127,15 @@ def composite(
     rng = np.random.default_rng(seed)
     noisy = _to_uint8(patch + rng.normal(0.0, noise_sigma / 255.0, patch.shape))
     _paste(out, noisy, x0, y0)
-    box = FaceBox(x0 + fx, y0 + fy, round(face.box_px[2] * scale), round(face.box_px[3] * scale),
-                  face.kind)
+    box = FaceBox(
+        x0 + fx, y0 + fy, round(face.box_px[2] * scale), round(face.box_px[3] * scale), face.kind
+    )
     return out, box
 
 
-def back_of_head(head_width_px: float, center_px: tuple[float, float],
-                 *, base: RGBImage | None = None) -> RGBImage:
+def back_of_head(
+    head_width_px: float, center_px: tuple[float, float], *, base: RGBImage | None = None
+) -> RGBImage:
     """The back of a head: an ellipse of real hair over a neck of real skin, no face.
 
     Hair and skin are resampled from the astronaut's photograph (the hair above her forehead,
@@ -159,8 +169,9 @@ def _reflect(index: npt.NDArray[np.intp], size: int) -> npt.NDArray[np.intp]:
     return out
 
 
-def _scaled_patch(face: SourceFace, face_width_px: float,
-                  margin_faces: float) -> tuple[npt.NDArray[np.float64], tuple[int, int]]:
+def _scaled_patch(
+    face: SourceFace, face_width_px: float, margin_faces: float
+) -> tuple[npt.NDArray[np.float64], tuple[int, int]]:
     """The face box plus margin, rescaled; and the box's top-left corner inside the patch."""
     x, y, w, h = face.box_px
     m = round(w * margin_faces)
@@ -182,7 +193,7 @@ def _paste(out: RGBImage, patch: RGBImage, x0: int, y0: int) -> None:
     dx1, dy1 = min(x0 + w, out.shape[1]), min(y0 + h, out.shape[0])
     if dx1 <= dx0 or dy1 <= dy0:
         return
-    out[dy0:dy1, dx0:dx1] = patch[dy0 - y0:dy1 - y0, dx0 - x0:dx1 - x0]
+    out[dy0:dy1, dx0:dx1] = patch[dy0 - y0 : dy1 - y0, dx0 - x0 : dx1 - x0]
 
 
 def _to_uint8(image: npt.NDArray[np.float64]) -> RGBImage:

@@ -156,8 +156,14 @@ def test_shipped_file_spells_out_every_fusion_key() -> None:
     shipped = _leaf_keys(tomllib.loads(SHIPPED.read_text(encoding="utf-8")))
     assert _field_paths(FusionParams, "fusion") <= shipped
     assert "log_level" in shipped
-    assert {"sensors.name", "sensors.driver", "sensors.topology", "sensors.serial",
-            "sensors.position_m", "sensors.target_m"} <= shipped
+    assert {
+        "sensors.name",
+        "sensors.driver",
+        "sensors.topology",
+        "sensors.serial",
+        "sensors.position_m",
+        "sensors.target_m",
+    } <= shipped
 
 
 # --------------------------------------------------------------------------------------
@@ -169,10 +175,16 @@ def test_shipped_file_spells_out_every_fusion_key() -> None:
     [
         ("bogus = 1\n", "bogus", "log_level"),
         ("[fusion.facing]\nmax_angel_deg = 90\n", "fusion.facing.max_angel_deg", "max_angle_deg"),
-        (SENSOR_A + SENSOR_A.replace('"a"', '"b"') + "colour = 'red'\n", "sensors[1].colour",
-         "position_m"),
-        (SENSOR_A + "[sensors.depth_intrinsics]\nf_px = 1\n", "sensors[0].depth_intrinsics.f_px",
-         "fx_px"),
+        (
+            SENSOR_A + SENSOR_A.replace('"a"', '"b"') + "colour = 'red'\n",
+            "sensors[1].colour",
+            "position_m",
+        ),
+        (
+            SENSOR_A + "[sensors.depth_intrinsics]\nf_px = 1\n",
+            "sensors[0].depth_intrinsics.f_px",
+            "fx_px",
+        ),
     ],
 )
 def test_unknown_key_is_named_with_the_valid_keys(
@@ -191,22 +203,37 @@ def test_unknown_key_is_named_with_the_valid_keys(
         ('[fusion.weights]\nalpha = "high"\n', "fusion.weights.alpha", "a number"),
         ("[fusion.weights]\nalpha = true\n", "fusion.weights.alpha", "a number"),
         ("[fusion.normals]\nwindow_px = 7.0\n", "fusion.normals.window_px", "an integer"),
-        ("[fusion.facing]\nface_miss_frames = false\n", "fusion.facing.face_miss_frames",
-         "an integer"),
+        (
+            "[fusion.facing]\nface_miss_frames = false\n",
+            "fusion.facing.face_miss_frames",
+            "an integer",
+        ),
         ("log_level = 10\n", "log_level", "a string"),
         ("fusion = 3\n", "fusion", "a table"),
         ('[sensors]\nname = "a"\n', "sensors", "an array of tables"),
         ("sensors = [1]\n", "sensors[0]", "a table"),
-        (SENSOR_A.replace("[0, 1, 2.5]", '"0, 1, 2.5"'), "sensors[0].position_m",
-         "an array of 3 numbers"),
-        (SENSOR_A.replace("[0, 1, 2.5]", "[0, 1]"), "sensors[0].position_m",
-         "an array of 3 numbers"),
+        (
+            SENSOR_A.replace("[0, 1, 2.5]", '"0, 1, 2.5"'),
+            "sensors[0].position_m",
+            "an array of 3 numbers",
+        ),
+        (
+            SENSOR_A.replace("[0, 1, 2.5]", "[0, 1]"),
+            "sensors[0].position_m",
+            "an array of 3 numbers",
+        ),
         (SENSOR_A.replace("[0, 1, 2.5]", '[0, "1", 2.5]'), "sensors[0].position_m[1]", "a number"),
-        (SENSOR_A + "world_from_sensor = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n",
-         "sensors[0].world_from_sensor", "an array of 4 arrays of 4 numbers"),
-        (SENSOR_A + "[sensors.rgb_intrinsics]\nfx_px = 1\nfy_px = 1\ncx_px = 1\ncy_px = 1\n"
-         "width_px = 640.5\nheight_px = 480\n", "sensors[0].rgb_intrinsics.width_px",
-         "an integer"),
+        (
+            SENSOR_A + "world_from_sensor = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n",
+            "sensors[0].world_from_sensor",
+            "an array of 4 arrays of 4 numbers",
+        ),
+        (
+            SENSOR_A + "[sensors.rgb_intrinsics]\nfx_px = 1\nfy_px = 1\ncx_px = 1\ncy_px = 1\n"
+            "width_px = 640.5\nheight_px = 480\n",
+            "sensors[0].rgb_intrinsics.width_px",
+            "an integer",
+        ),
     ],
 )
 def test_wrong_type_is_named(tmp_path: Path, text: str, key: str, expected: str) -> None:
@@ -223,7 +250,10 @@ def test_message_format(tmp_path: Path) -> None:
         "expected a finite number > 0 and <= 180, got 200"
     )
     assert (err.key, err.expected, err.got) == (
-        "fusion.facing.max_angle_deg", "a finite number > 0 and <= 180", 200.0)
+        "fusion.facing.max_angle_deg",
+        "a finite number > 0 and <= 180",
+        200.0,
+    )
     assert isinstance(err, ValueError)
 
 
@@ -239,38 +269,70 @@ world_from_sensor = [[1, 0, 0, 0], [0, 1, 0, 1], [0, 0, 1, 2], [0, 0, 0, 1]]
     ("text", "key", "expected_part"),
     [
         ("[fusion.weights]\nbeta = -0.1\n", "fusion.weights.beta", ">= 0"),
-        ("[fusion.weights]\nalpha = 0\nbeta = 0\ngamma = 0\n", "fusion.weights.alpha",
-         "sum is > 0"),
+        (
+            "[fusion.weights]\nalpha = 0\nbeta = 0\ngamma = 0\n",
+            "fusion.weights.alpha",
+            "sum is > 0",
+        ),
         ("[fusion.facing]\nmax_angle_deg = 200\n", "fusion.facing.max_angle_deg", "<= 180"),
-        ("[fusion.facing]\nmax_size_ratio = 0.5\n", "fusion.facing.max_size_ratio",
-         "> min_size_ratio"),
+        (
+            "[fusion.facing]\nmax_size_ratio = 0.5\n",
+            "fusion.facing.max_size_ratio",
+            "> min_size_ratio",
+        ),
         ("[fusion.normals]\nwindow_px = 8\n", "fusion.normals.window_px", "odd"),
         ("[fusion.one_euro]\nmin_cutoff_hz = nan\n", "fusion.one_euro.min_cutoff_hz", "finite"),
         ('log_level = "LOUD"\n', "log_level", "'WARNING'"),
         ("sensors = []\n", "sensors", "at least one"),
-        (SENSOR_A + SENSOR_A.replace('"a"', '"b"') + SENSOR_A, "sensors[2].name",
-         "unique across sensors (sensors[0]"),
+        (
+            SENSOR_A + SENSOR_A.replace('"a"', '"b"') + SENSOR_A,
+            "sensors[2].name",
+            "unique across sensors (sensors[0]",
+        ),
         (SENSOR_A.replace('"a"', '"k 1"'), "sensors[0].name", "letters, digits"),
         (SENSOR_A.replace('"a"', '""'), "sensors[0].name", "non-empty"),
         (SENSOR_A + 'topology = "kinect_v3"\n', "sensors[0].topology", "'azure_kinect'"),
-        (SENSOR_MATRIX.replace("[0, 1, 0, 1]", "[0, 2, 0, 1]"), "sensors[0].world_from_sensor",
-         "rigid"),
-        (SENSOR_MATRIX.replace("[1, 0, 0, 0]", "[-1, 0, 0, 0]"), "sensors[0].world_from_sensor",
-         "det +1"),
-        (SENSOR_MATRIX.replace("[0, 0, 0, 1]]", "[0, 0, 1, 1]]"), "sensors[0].world_from_sensor",
-         "last row"),
-        (SENSOR_A + SENSOR_MATRIX.splitlines()[-1] + "\n", "sensors[0].world_from_sensor",
-         "not both"),
+        (
+            SENSOR_MATRIX.replace("[0, 1, 0, 1]", "[0, 2, 0, 1]"),
+            "sensors[0].world_from_sensor",
+            "rigid",
+        ),
+        (
+            SENSOR_MATRIX.replace("[1, 0, 0, 0]", "[-1, 0, 0, 0]"),
+            "sensors[0].world_from_sensor",
+            "det +1",
+        ),
+        (
+            SENSOR_MATRIX.replace("[0, 0, 0, 1]]", "[0, 0, 1, 1]]"),
+            "sensors[0].world_from_sensor",
+            "last row",
+        ),
+        (
+            SENSOR_A + SENSOR_MATRIX.splitlines()[-1] + "\n",
+            "sensors[0].world_from_sensor",
+            "not both",
+        ),
         ('[[sensors]]\nname = "a"\ndriver = "sim"\n', "sensors[0].position_m", "world_from_sensor"),
-        ('[[sensors]]\nname = "a"\ndriver = "sim"\nposition_m = [0, 1, 2]\n', "sensors[0].target_m",
-         "looks at"),
+        (
+            '[[sensors]]\nname = "a"\ndriver = "sim"\nposition_m = [0, 1, 2]\n',
+            "sensors[0].target_m",
+            "looks at",
+        ),
         (SENSOR_A.replace("[0, 0.9, 0]", "[0, 1, 2.5]"), "sensors[0].target_m", "away from"),
         (SENSOR_A.replace("[0, 0.9, 0]", "[0, 3, 2.5]"), "sensors[0].target_m", "straight above"),
         (SENSOR_A.replace("[0, 0.9, 0]", "[0, inf, 0]"), "sensors[0].target_m", "finite"),
-        (SENSOR_A + "[sensors.depth_intrinsics]\nfx_px = -1\nfy_px = 1\ncx_px = 1\ncy_px = 1\n"
-         "width_px = 640\nheight_px = 480\n", "sensors[0].depth_intrinsics.fx_px", "> 0"),
-        (SENSOR_A + "[sensors.depth_intrinsics]\nfx_px = 1\nfy_px = 1\ncx_px = 700\ncy_px = 1\n"
-         "width_px = 640\nheight_px = 480\n", "sensors[0].depth_intrinsics.cx_px", "<= 640"),
+        (
+            SENSOR_A + "[sensors.depth_intrinsics]\nfx_px = -1\nfy_px = 1\ncx_px = 1\ncy_px = 1\n"
+            "width_px = 640\nheight_px = 480\n",
+            "sensors[0].depth_intrinsics.fx_px",
+            "> 0",
+        ),
+        (
+            SENSOR_A + "[sensors.depth_intrinsics]\nfx_px = 1\nfy_px = 1\ncx_px = 700\ncy_px = 1\n"
+            "width_px = 640\nheight_px = 480\n",
+            "sensors[0].depth_intrinsics.cx_px",
+            "<= 640",
+        ),
     ],
 )
 def test_impossible_value_is_named_with_the_expected_value(
@@ -284,19 +346,26 @@ def test_impossible_value_is_named_with_the_expected_value(
 
 def test_missing_pose_has_no_got(tmp_path: Path) -> None:
     err = _error(tmp_path, '[[sensors]]\nname = "a"\ndriver = "sim"\n')
-    assert str(err).endswith("sensors[0].position_m: expected a pose: position_m and target_m, "
-                             "or world_from_sensor")
+    assert str(err).endswith(
+        "sensors[0].position_m: expected a pose: position_m and target_m, or world_from_sensor"
+    )
 
 
 @pytest.mark.parametrize(
     ("text", "key"),
     [
-        ('[[sensors]]\ndriver = "sim"\nposition_m = [0, 1, 2]\ntarget_m = [0, 1, 0]\n',
-         "sensors[0].name"),
-        ('[[sensors]]\nname = "a"\nposition_m = [0, 1, 2]\ntarget_m = [0, 1, 0]\n',
-         "sensors[0].driver"),
-        (SENSOR_A + "[sensors.depth_intrinsics]\nfx_px = 1\nfy_px = 1\n",
-         "sensors[0].depth_intrinsics.cx_px"),
+        (
+            '[[sensors]]\ndriver = "sim"\nposition_m = [0, 1, 2]\ntarget_m = [0, 1, 0]\n',
+            "sensors[0].name",
+        ),
+        (
+            '[[sensors]]\nname = "a"\nposition_m = [0, 1, 2]\ntarget_m = [0, 1, 0]\n',
+            "sensors[0].driver",
+        ),
+        (
+            SENSOR_A + "[sensors.depth_intrinsics]\nfx_px = 1\nfy_px = 1\n",
+            "sensors[0].depth_intrinsics.cx_px",
+        ),
     ],
 )
 def test_missing_required_key_is_named(tmp_path: Path, text: str, key: str) -> None:
@@ -311,13 +380,22 @@ def test_missing_required_key_is_named(tmp_path: Path, text: str, key: str) -> N
     ("text", "key", "values"),
     [
         ('[fusion]\nmode = "average"\n', "fusion.mode", ["select", "blend"]),
-        ('[fusion.facing]\ndetector = "eyes"\n', "fusion.facing.detector",
-         ["face", "geometric", "both"]),
+        (
+            '[fusion.facing]\ndetector = "eyes"\n',
+            "fusion.facing.detector",
+            ["face", "geometric", "both"],
+        ),
         ('[fusion]\nfilter = "kalman"\n', "fusion.filter", ["none", "one_euro"]),
-        (SENSOR_A.replace('"sim"', '"kinect"'), "sensors[0].driver",
-         ["sim", "replay", "freenect", "openni2"]),
-        (SENSOR_A.replace('"sim"', "1"), "sensors[0].driver",
-         ["sim", "replay", "freenect", "openni2"]),
+        (
+            SENSOR_A.replace('"sim"', '"kinect"'),
+            "sensors[0].driver",
+            ["sim", "replay", "freenect", "openni2"],
+        ),
+        (
+            SENSOR_A.replace('"sim"', "1"),
+            "sensors[0].driver",
+            ["sim", "replay", "freenect", "openni2"],
+        ),
     ],
 )
 def test_bad_enum_value_lists_the_valid_values(
@@ -440,14 +518,23 @@ height_px = 1080
 def test_hand_written_config_round_trips(tmp_path: Path) -> None:
     config = _load_text(tmp_path, ROUND_TRIP)
     front = SensorConfig(
-        name="front", driver=SensorDriver.FREENECT, serial="A00362A08602047A",
-        position_m=(0.0, 1.2, 3.0), target_m=(0.0, 1.0, 0.0),
+        name="front",
+        driver=SensorDriver.FREENECT,
+        serial="A00362A08602047A",
+        position_m=(0.0, 1.2, 3.0),
+        target_m=(0.0, 1.0, 0.0),
         depth_intrinsics=Intrinsics(580.0, 580.5, 320.0, 240.0, 640, 480),
     )
     side = SensorConfig(
-        name="side_2", driver=SensorDriver.OPENNI2, topology="nite",
-        world_from_sensor=((0.0, 0.0, -1.0, 2.5), (0.0, 1.0, 0.0, 1.0),
-                           (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+        name="side_2",
+        driver=SensorDriver.OPENNI2,
+        topology="nite",
+        world_from_sensor=(
+            (0.0, 0.0, -1.0, 2.5),
+            (0.0, 1.0, 0.0, 1.0),
+            (1.0, 0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0, 1.0),
+        ),
         rgb_intrinsics=Intrinsics(1050.0, 1050.0, 960.0, 540.0, 1920, 1080),
     )
     expected = Config(
@@ -455,8 +542,13 @@ def test_hand_written_config_round_trips(tmp_path: Path) -> None:
             mode=FusionMode.BLEND,
             weights=Weights(alpha=1.0, beta=0.5, gamma=0.0),
             temporal_reference=TemporalReference.SENSOR,
-            facing=FacingParams(detector=FacingDetector.GEOMETRIC, max_angle_deg=100.0,
-                                hysteresis_deg=0.0, face_miss_frames=0, min_face_px=32),
+            facing=FacingParams(
+                detector=FacingDetector.GEOMETRIC,
+                max_angle_deg=100.0,
+                hysteresis_deg=0.0,
+                face_miss_frames=0,
+                min_face_px=32,
+            ),
             normals=NormalParams(neighbours=9, window_px=5, occlusion_tolerance_m=0.2),
             bone_lengths=BoneLengthParams(warmup_frames=10, profile="actors/alice.toml"),
             blend=BlendParams(temperature=0.1),
@@ -483,8 +575,13 @@ def test_hand_written_config_round_trips(tmp_path: Path) -> None:
 
 def test_sensor_config_validates_in_code_too() -> None:
     with pytest.raises(ParamError, match="not both"):
-        SensorConfig(name="a", driver=SensorDriver.SIM, position_m=(0.0, 1.0, 2.0),
-                     target_m=(0.0, 1.0, 0.0), world_from_sensor=tuple(map(tuple, np.eye(4))))  # type: ignore[arg-type]
+        SensorConfig(
+            name="a",
+            driver=SensorDriver.SIM,
+            position_m=(0.0, 1.0, 2.0),
+            target_m=(0.0, 1.0, 0.0),
+            world_from_sensor=tuple(map(tuple, np.eye(4))),
+        )  # type: ignore[arg-type]
     with pytest.raises(ParamError) as info:
         Config(sensors=(*default_sensors(), default_sensors()[1]))
     assert info.value.key == "sensors[4].name"
@@ -520,13 +617,21 @@ class Tree:
 
 
 def test_from_mapping_builds_every_supported_type() -> None:
-    tree = from_mapping(Tree, {
-        "flag": True, "colour": "green", "label": "x", "leaf": {"size": 3},
-        "leaves": [{"size": 1, "ratio": 1}, {"size": 2}], "pair": [4, "four"],
-        "values": [1, 2.5],
-    })
-    assert tree == Tree(True, Colour.GREEN, "x", Leaf(3), [Leaf(1, 1.0), Leaf(2)], (4, "four"),
-                        (1.0, 2.5))
+    tree = from_mapping(
+        Tree,
+        {
+            "flag": True,
+            "colour": "green",
+            "label": "x",
+            "leaf": {"size": 3},
+            "leaves": [{"size": 1, "ratio": 1}, {"size": 2}],
+            "pair": [4, "four"],
+            "values": [1, 2.5],
+        },
+    )
+    assert tree == Tree(
+        True, Colour.GREEN, "x", Leaf(3), [Leaf(1, 1.0), Leaf(2)], (4, "four"), (1.0, 2.5)
+    )
     assert from_mapping(Tree, {}) == Tree()
     assert from_mapping(Tree, {"label": None}).label is None
 

@@ -72,7 +72,9 @@ def _skeleton() -> UnifiedSkeleton:
 def test_frame_round_trip_is_exact() -> None:
     msg = _frame()
     back = decode_frame(encode_message(msg))
-    assert back.sensor == "k1" and back.seq == 41 and back.device_ts_us == msg.device_ts_us
+    assert back.sensor == "k1"
+    assert back.seq == 41
+    assert back.device_ts_us == msg.device_ts_us
     np.testing.assert_array_equal(back.joints_m, msg.joints_m)
     np.testing.assert_array_equal(back.depth_mm, msg.depth_mm)  # type: ignore[arg-type]
     np.testing.assert_array_equal(back.rgb, msg.rgb)  # type: ignore[arg-type]
@@ -94,10 +96,12 @@ def test_skeleton_round_trip() -> None:
     msg = SkeletonMessage("unified", 7, 10, 5, (FusedFrame("k0", 1, 2), FusedFrame("k1", 3, 4)), s)
     back = message_from_envelope(decode(encode_message(msg)))
     assert isinstance(back, SkeletonMessage)
-    assert back.fused == msg.fused and back.method == "unified"
+    assert back.fused == msg.fused
+    assert back.method == "unified"
     np.testing.assert_allclose(back.skeleton.positions_m, s.positions_m, atol=1e-6)
     assert back.skeleton.flags == SkeletonFlag.HEADING_AMBIGUOUS
-    assert back.skeleton.facing == ("k0", "k1") and back.skeleton.terms == s.terms
+    assert back.skeleton.facing == ("k0", "k1")
+    assert back.skeleton.terms == s.terms
     np.testing.assert_array_equal(back.skeleton.source, s.source)
 
 

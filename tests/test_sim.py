@@ -57,6 +57,7 @@ QUIET = KinectNoise(
     sigma_extremity_m=0.0,
     sigma_shared_m=0.0,
     sigma_pelvis_m=0.0,
+    sigma_hip_vertical_m=0.0,
     sigma_bias_m=0.0,
     sigma_inferred_m=0.0,
     sigma_not_tracked_m=0.0,
@@ -349,7 +350,11 @@ def test_front_sensor_gets_the_truth_and_back_sensor_a_mirrored_pose() -> None:
     front_w = transform_points(rig[0].world_from_sensor, front)
     back_w = transform_points(rig[2].world_from_sensor, back)
     assert np.all(front_states == TrackingState.TRACKED)
-    assert np.linalg.norm(front_w - pose, axis=1).max() < 0.1
+    # Within the jitter: a few cm, the unstable Kinect knees (~4 cm per axis) up to ~15 cm.
+    errors = np.linalg.norm(front_w - pose, axis=1)
+    knees = [J["KneeLeft"], J["KneeRight"]]
+    assert np.delete(errors, knees).max() < 0.1
+    assert errors[knees].max() < 0.2
     for cal, joints_w in ((rig[0], front_w), (rig[2], back_w)):
         to_sensor = cal.position_m - joints_w[J["Spine"]]
         to_sensor[1] = 0.0
@@ -427,16 +432,18 @@ def test_tracked_jitter_has_the_configured_size() -> None:
         [kinect_skeleton(pose, cal, depth, label, rng)[0] - truth for _ in range(200)]
     )
     # Each call is a fresh tracker: a joint's error is a new bias + shared offset (+ the
-    # pelvis block's) + own part.
+    # pelvis block's, + the hips' vertical part, a third of it per axis) + own part.
     params = KinectNoise()
     own = params.joint_sigmas_m()
     own[[J["KneeLeft"], J["KneeRight"]]] = params.knee_sigma_m(knee_flexion_rad(pose))
     pelvis_block = np.isin(KINECT_V1.joints, ["HipCenter", "Spine", "HipLeft", "HipRight"])
+    hips = np.isin(KINECT_V1.joints, ["HipLeft", "HipRight"])
     expected = np.sqrt(
         own**2
         + params.sigma_shared_m**2
         + params.sigma_bias_m**2
         + np.where(pelvis_block, params.sigma_pelvis_m**2, 0.0)
+        + np.where(hips, params.sigma_hip_vertical_m**2 / 3.0, 0.0)
     )
     np.testing.assert_allclose(errors.std(axis=(0, 2)), expected, rtol=0.15)
     # The shared offset cancels between joints: the pelvis bone sees only own parts and bias.

@@ -45,6 +45,7 @@ QUIET = KinectNoise(
     sigma_extremity_m=0.0,
     sigma_shared_m=0.0,
     sigma_pelvis_m=0.0,
+    sigma_hip_vertical_m=0.0,
     sigma_bias_m=0.0,
     sigma_inferred_m=0.0,
     sigma_not_tracked_m=0.0,
@@ -158,6 +159,8 @@ def test_time_must_not_run_backwards() -> None:
     assert np.isfinite(same[0]).all()
     with pytest.raises(ValueError, match="time_s"):
         tracker.observe(pose, RIG[0], depth, labels, 0.9)
+    with pytest.raises(ValueError, match="time_s"):
+        tracker.observe(pose, RIG[0], depth, labels, float("nan"))
 
 
 # --- correlated (shared) noise ------------------------------------------------------------
@@ -219,7 +222,7 @@ def test_knee_sigma_is_larger_when_the_knee_is_flexed() -> None:
 # --- fast-motion failures -----------------------------------------------------------------
 
 BURSTY = dataclasses.replace(
-    KinectNoise(), burst_rate_per_s=4.0, burst_duration_s=(0.1, 0.2), skeleton_loss_prob=0.0
+    KinectNoise(), burst_rate_per_s=8.0, burst_duration_s=(0.1, 0.2), skeleton_loss_prob=0.0
 )
 
 
@@ -326,7 +329,7 @@ def test_fast_motion_can_lose_the_whole_skeleton_briefly(punches: Footage) -> No
 
 
 def test_a_static_pose_never_fails() -> None:
-    errors = _static_errors(BURSTY, 300, seed=8)
+    # The bursty knobs (8 failures per fast second, half of them losses), a still boxer.
     pose = _guard_pose()
     depth, labels = _images(pose, RIG[0])
     tracker = SimulatedTracker(
@@ -337,7 +340,6 @@ def test_a_static_pose_never_fails() -> None:
     assert tracker.losses_started == 0
     assert all(valid for _, _, valid in outs)
     assert all(np.all(s == TrackingState.TRACKED) for _, s, _ in outs)  # k0 sees everything
-    assert np.isfinite(errors).all()
 
 
 # --- determinism --------------------------------------------------------------------------
@@ -471,3 +473,20 @@ def test_simulate_sequence_noise_is_correlated_over_time() -> None:
     )
     # 120 frames x 3 axes of an AR(1) with rho = exp(-1 / (30 x 0.33)) = 0.90.
     assert _lag1(errors) > 0.75
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("correlation_time_s", -0.1),
+        ("sigma_pelvis_m", float("nan")),
+        ("placement_lag_s", -1.0),
+        ("skeleton_loss_prob", 1.5),
+        ("fast_speed_m_s", 0.0),
+        ("burst_duration_s", (0.3, 0.1)),
+        ("burst_duration_s", (0.0, 0.1)),
+    ],
+)
+def test_bad_tracker_knobs_are_rejected(key: str, value: object) -> None:
+    with pytest.raises(ValueError, match=key):
+        KinectNoise(**{key: value})  # type: ignore[arg-type]

@@ -207,12 +207,34 @@ def test_kinect_v1_mapping_is_identity() -> None:
 @pytest.mark.parametrize(
     ("topology", "pairs"),
     [
-        (KINECT_V2, {"HipCenter": "SpineBase", "Spine": "SpineMid",
-                     "ShoulderCenter": "SpineShoulder", "HandLeft": "HandLeft"}),
-        (AZURE_KINECT, {"HipCenter": "PELVIS", "Spine": "SPINE_NAVEL",
-                        "ShoulderCenter": "NECK", "Head": "HEAD", "FootRight": "FOOT_RIGHT"}),
-        (NITE, {"Spine": "TORSO", "ShoulderCenter": "NECK", "HandLeft": "LEFT_HAND",
-                "AnkleRight": "RIGHT_FOOT"}),
+        (
+            KINECT_V2,
+            {
+                "HipCenter": "SpineBase",
+                "Spine": "SpineMid",
+                "ShoulderCenter": "SpineShoulder",
+                "HandLeft": "HandLeft",
+            },
+        ),
+        (
+            AZURE_KINECT,
+            {
+                "HipCenter": "PELVIS",
+                "Spine": "SPINE_NAVEL",
+                "ShoulderCenter": "NECK",
+                "Head": "HEAD",
+                "FootRight": "FOOT_RIGHT",
+            },
+        ),
+        (
+            NITE,
+            {
+                "Spine": "TORSO",
+                "ShoulderCenter": "NECK",
+                "HandLeft": "LEFT_HAND",
+                "AnkleRight": "RIGHT_FOOT",
+            },
+        ),
     ],
     ids=["kinect_v2", "azure_kinect", "nite"],
 )
@@ -243,8 +265,9 @@ def test_joint_mapping_validates_rows() -> None:
     with pytest.raises(ValueError, match="sum to 1"):
         JointMapping(KINECT_V1, weights, (Correspondence.DIRECT,) * 20)
     with pytest.raises(ValueError, match="HipCenter is direct"):
-        JointMapping(KINECT_V1, weights / weights.sum(1, keepdims=True),
-                     (Correspondence.DIRECT,) * 20)
+        JointMapping(
+            KINECT_V1, weights / weights.sum(1, keepdims=True), (Correspondence.DIRECT,) * 20
+        )
 
 
 # --- NiTE -> v1 ----------------------------------------------------------------------------
@@ -253,13 +276,21 @@ def test_joint_mapping_validates_rows() -> None:
 def nite_from_v1(pose_v1: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """A NiTE skeleton for a v1 pose: NiTE's hand at v1's hand, foot at v1's ankle."""
     take = {
-        "HEAD": "Head", "NECK": "ShoulderCenter", "TORSO": "Spine",
-        "LEFT_SHOULDER": "ShoulderLeft", "RIGHT_SHOULDER": "ShoulderRight",
-        "LEFT_ELBOW": "ElbowLeft", "RIGHT_ELBOW": "ElbowRight",
-        "LEFT_HAND": "HandLeft", "RIGHT_HAND": "HandRight",
-        "LEFT_HIP": "HipLeft", "RIGHT_HIP": "HipRight",
-        "LEFT_KNEE": "KneeLeft", "RIGHT_KNEE": "KneeRight",
-        "LEFT_FOOT": "AnkleLeft", "RIGHT_FOOT": "AnkleRight",
+        "HEAD": "Head",
+        "NECK": "ShoulderCenter",
+        "TORSO": "Spine",
+        "LEFT_SHOULDER": "ShoulderLeft",
+        "RIGHT_SHOULDER": "ShoulderRight",
+        "LEFT_ELBOW": "ElbowLeft",
+        "RIGHT_ELBOW": "ElbowRight",
+        "LEFT_HAND": "HandLeft",
+        "RIGHT_HAND": "HandRight",
+        "LEFT_HIP": "HipLeft",
+        "RIGHT_HIP": "HipRight",
+        "LEFT_KNEE": "KneeLeft",
+        "RIGHT_KNEE": "KneeRight",
+        "LEFT_FOOT": "AnkleLeft",
+        "RIGHT_FOOT": "AnkleRight",
     }
     return np.stack([pose_v1[v1(take[name])] for name in NITE.joints])
 
@@ -346,8 +377,11 @@ def test_shape_errors(
     joints_shape: tuple[int, ...], states_shape: tuple[int, ...], message: str
 ) -> None:
     with pytest.raises(ValueError, match=message):
-        to_kinect_v1(np.zeros(joints_shape), np.zeros(states_shape, dtype=np.uint8),
-                     mapping_to_kinect_v1(NITE))
+        to_kinect_v1(
+            np.zeros(joints_shape),
+            np.zeros(states_shape, dtype=np.uint8),
+            mapping_to_kinect_v1(NITE),
+        )
 
 
 def test_state_value_errors() -> None:
@@ -428,9 +462,7 @@ def test_azure_skeleton_maps_by_name() -> None:
 
 def test_nite_confidence_to_state() -> None:
     confidence = np.array([0.0, 0.25, 0.5, 0.51, 1.0, np.nan])
-    np.testing.assert_array_equal(
-        nite_confidence_to_state(confidence), [NT, INF, INF, TR, TR, NT]
-    )
+    np.testing.assert_array_equal(nite_confidence_to_state(confidence), [NT, INF, INF, TR, TR, NT])
     with pytest.raises(ValueError, match="confidence"):
         nite_confidence_to_state([1.5])
     with pytest.raises(ValueError, match="confidence"):

@@ -1,18 +1,20 @@
 """A Kinect SDK v1 skeleton tracker, as a function of the true pose, the sensor's view and time.
 
 What it reproduces (defaults in :class:`KinectNoise`, fitted to real NW-UCLA Kinect v1
-skeletons where the data can tell, see docs/realism.md and docs/simulator.md):
+skeletons where the data can tell; docs/realism.md, docs/simulator.md):
 
 * tracked joints: the truth in the sensor frame plus a per-joint bias drawn once per sensor,
-  a whole-skeleton offset shared by all joints of a frame, and an independent part per joint
-  (steady pelvis, medium girdle and elbows, small hands and feet, large knees, the knees the
-  more the more they are flexed); every random part is temporally correlated (AR(1) with a
-  correlation time, advanced by the true time between observations, so dropped frames work);
-  optionally (``surface_offset_m``) placed as the real tracker places them, a learned offset
-  behind the body surface the sensor sees instead of on the capsule axis;
+  a whole-skeleton offset, an offset shared by the pelvis block (HipCenter, Spine, hips), a
+  vertical part of each hip, and an independent part per joint (steady pelvis and head,
+  medium girdle and elbows, small hands and feet, large knees, the larger the more they are
+  flexed). Every random part but the bias is temporally correlated: AR(1) with a correlation
+  time, advanced by the true time between observations, so dropped frames work. Optionally
+  (``surface_offset_m``) placed as the real tracker places them, a learned offset behind the
+  body surface the sensor sees instead of on the capsule axis;
 * occluded joints (the depth image at the joint's pixel shows a surface clearly in front of
   the joint's own body surface): INFERRED, with a larger error that is pulled part of the way
-  toward the occluding surface, as the SDK's per-pixel body-part classifier does;
+  toward the occluding surface, as the SDK's per-pixel body-part classifier does; the pull
+  sets in (and lets go) with a short lag, not in one frame;
 * joints outside the depth image or range: NOT_TRACKED, reported at a guess (the truth
   clamped into the viewing frustum, plus noise), as the SDK reports some position;
 * the actor facing away (body forward more than 90 deg from the direction to the sensor):
@@ -86,6 +88,8 @@ _KNEES = np.array([KINECT_V1.index("KneeLeft"), KINECT_V1.index("KneeRight")])
 # The joints that move as one block (docs/realism.md: the real pelvis and hip bones hardly
 # change length while the Spine-ShoulderCenter bone and the thighs change a lot).
 _PELVIS = np.array([KINECT_V1.index(n) for n in ("HipCenter", "Spine", "HipLeft", "HipRight")])
+_HIPS = np.array([KINECT_V1.index("HipLeft"), KINECT_V1.index("HipRight")])
+_WORLD_UP = np.array([0.0, 1.0, 0.0])
 _LEG_TRIPLES = (
     (KINECT_V1.index("HipLeft"), KINECT_V1.index("KneeLeft"), KINECT_V1.index("AnkleLeft")),
     (KINECT_V1.index("HipRight"), KINECT_V1.index("KneeRight"), KINECT_V1.index("AnkleRight")),
@@ -96,27 +100,33 @@ _LEG_TRIPLES = (
 class KinectNoise:
     """Knobs of the simulated Kinect skeleton tracker (per-axis sigmas in metres).
 
-    Fitted defaults come from real NW-UCLA Kinect v1 skeletons (docs/realism.md); knobs the
-    data cannot tell (shared offset, occlusion, profile, failure bursts) are marked guesses.
+    "Fitted" knobs come from real NW-UCLA Kinect v1 skeletons (bench/realism.py,
+    docs/realism.md); the others are guesses the data cannot tell.
 
     Attributes:
-        sigma_torso_m: independent jitter of HipCenter, Spine and Head.
-        sigma_girdle_m: of ShoulderCenter, the shoulders and the hips.
-        sigma_limb_m: of the elbows.
-        sigma_knee_m: of a straight knee.
-        sigma_knee_flexed_m: of a knee flexed 90 deg; linear in the flexion angle between.
-        sigma_extremity_m: of wrists, hands, ankles and feet.
-        sigma_shared_m: a whole-skeleton offset shared by every joint of a frame (does not
-            change bone lengths; a guess, see docs/realism.md).
-        sigma_pelvis_m: an offset shared by HipCenter, Spine and the hips, on top (changes
-            the Spine-ShoulderCenter and the thigh lengths, not the pelvis or hip bones).
-        sigma_bias_m: a constant per-joint offset drawn once per tracker (sensor).
+        sigma_torso_m: independent jitter of TRACKED HipCenter, Spine and Head (fitted).
+        sigma_girdle_m: of ShoulderCenter, the shoulders and the hips (fitted).
+        sigma_limb_m: of the elbows (fitted).
+        sigma_knee_m: of a straight knee (fitted).
+        sigma_knee_flexed_m: of a knee flexed 90 deg, linear in the flexion angle in between
+            and beyond (fitted; the real data hardly reach 90 deg).
+        sigma_extremity_m: of wrists, hands, ankles and feet (fitted).
+        sigma_shared_m: a whole-skeleton offset shared by every joint (guess: it changes no
+            bone length).
+        sigma_pelvis_m: an offset shared by HipCenter, Spine and the hips, on top (fitted:
+            changes the Spine-ShoulderCenter bone and the thighs, not the pelvis or hips).
+        sigma_hip_vertical_m: extra jitter of each hip along the world vertical (fitted:
+            lengthens and shortens the thigh, hardly the horizontal hip bone).
+        sigma_bias_m: a constant per-joint offset drawn once per tracker, i.e. per sensor
+            (fitted, loosely: the spread between sensors of mean bone lengths).
         correlation_time_s: time constant of the AR(1) (Ornstein-Uhlenbeck) processes behind
-            every random part but the bias; 0 = white (independent frames).
+            every random part but the bias; 0 = white, independent frames (fitted: the
+            real bone-length variogram).
         placement_lag_s: time constant with which a joint's noise-free placement (the truth,
             the occluder-pulled point, the frustum guess) follows a change of state; 0 = it
-            jumps at once.
-        sigma_inferred_m: per-axis error of INFERRED joints (instead of the independent part).
+            jumps at once (guess, short enough to keep the real temporal correlation).
+        sigma_inferred_m: per-axis error of INFERRED joints, in place of their independent
+            part (guess).
         sigma_not_tracked_m: per-axis error of the guess reported for NOT_TRACKED joints.
         occlusion_margin_m: a joint is occluded when its pixel's depth is nearer than the
             joint's own surface (joint depth minus its body radius) by more than this.
@@ -141,23 +151,24 @@ class KinectNoise:
             Thick parts are thus reported nearer the sensor than their axis. INFERRED and
             NOT_TRACKED joints are unaffected.
         fast_speed_m_s: a limb whose fastest joint (true speed between two observations)
-            exceeds this may fail.
-        burst_rate_per_s: failures per second of such fast motion, per limb (a guess).
-        burst_duration_s: (min, max) of a failure's uniform duration.
-        burst_lag_s: during a limb failure the reported limb follows the truth with this time
-            constant (0 = no lag, only the INFERRED state).
-        skeleton_loss_prob: fraction of the failures that lose the whole skeleton for the
-            duration (``skeleton_valid`` False, every joint NOT_TRACKED).
+            exceeds this may fail (guess).
+        burst_rate_per_s: failures per second of such fast motion, per limb (guess, modest).
+        burst_duration_s: (min, max) of a failure's uniform duration (guess).
+        burst_lag_s: during a limb failure the reported limb follows what it would report
+            otherwise with this time constant (0 = no lag, only the INFERRED state).
+        skeleton_loss_prob: fraction of the failures that lose the whole skeleton for their
+            duration: ``skeleton_valid`` False, every joint NOT_TRACKED (guess, modest).
     """
 
     sigma_torso_m: float = 0.003
-    sigma_girdle_m: float = 0.013
-    sigma_limb_m: float = 0.018
-    sigma_knee_m: float = 0.035
-    sigma_knee_flexed_m: float = 0.08
-    sigma_extremity_m: float = 0.009
+    sigma_girdle_m: float = 0.016
+    sigma_limb_m: float = 0.025
+    sigma_knee_m: float = 0.041
+    sigma_knee_flexed_m: float = 0.11
+    sigma_extremity_m: float = 0.0125
     sigma_shared_m: float = 0.008
-    sigma_pelvis_m: float = 0.014
+    sigma_pelvis_m: float = 0.0175
+    sigma_hip_vertical_m: float = 0.008
     sigma_bias_m: float = 0.004
     correlation_time_s: float = 0.33
     placement_lag_s: float = 0.1
@@ -174,10 +185,10 @@ class KinectNoise:
     min_visible_joints: int = 10
     surface_offset_m: float | None = None
     fast_speed_m_s: float = 2.5
-    burst_rate_per_s: float = 1.0
+    burst_rate_per_s: float = 0.5
     burst_duration_s: tuple[float, float] = (0.1, 0.3)
     burst_lag_s: float = 0.1
-    skeleton_loss_prob: float = 0.2
+    skeleton_loss_prob: float = 0.1
 
     def __post_init__(self) -> None:
         non_negative = (
@@ -189,6 +200,7 @@ class KinectNoise:
             "sigma_extremity_m",
             "sigma_shared_m",
             "sigma_pelvis_m",
+            "sigma_hip_vertical_m",
             "sigma_bias_m",
             "correlation_time_s",
             "placement_lag_s",
@@ -434,12 +446,13 @@ class SimulatedTracker:
     """One sensor's stateful Kinect skeleton tracker (see the module docstring).
 
     It keeps, between :meth:`observe` calls: the per-joint bias (drawn here, once); the
-    unit-variance AR(1) states of the whole-skeleton and pelvis offsets (2, 3) and of each
-    reported joint's own error (J, 3; scaled by the joint's state: tracked, INFERRED or
-    NOT_TRACKED sigma); the lagged noise-free placement of each reported joint relative to
-    its truth (J, 3); the previous observation's time, true pose and report (for speeds and
-    the lag of failing limbs); and the failure bursts in progress. Every random number comes
-    from ``rng``, a fixed number per call, so a seed fixes the output.
+    unit-variance AR(1) states of the whole-skeleton and pelvis offsets (2, 3), of the hips'
+    vertical parts (2,) and of each reported joint's own error (J, 3; scaled by the joint's
+    state: tracked, INFERRED or NOT_TRACKED sigma); each reported joint's lagged noise-free
+    placement relative to its truth (J, 3); the previous observation's time, true pose and
+    report (for speeds and the lag of failing limbs); and the failure bursts in progress.
+    Every random number comes from ``rng``, a fixed number per call, so a seed fixes the
+    output.
 
     Attributes:
         params: the tracker's knobs.
@@ -453,6 +466,7 @@ class SimulatedTracker:
         self._bias_m = rng.normal(size=(_NUM_JOINTS, 3)) * params.sigma_bias_m
         self._shared = np.zeros((2, 3))  # whole skeleton, pelvis block
         self._jitter = np.zeros((_NUM_JOINTS, 3))
+        self._hip_vertical = np.zeros(2)
         self._offset_m: FloatArray | None = None
         self._time_s: float | None = None
         self._truth_world_m: FloatArray | None = None
@@ -484,7 +498,7 @@ class SimulatedTracker:
         now_s = float(time_s)
         dt_s = self._elapsed_s(now_s)
         p = self.params
-        innovations = self._rng.normal(size=(_NUM_JOINTS + 2, 3))
+        innovations = self._rng.normal(size=(_NUM_JOINTS + 3, 3))
         coins = self._rng.random(_NUM_JOINTS)
         burst_draws = self._rng.random((len(LIMBS), 3))
         self._advance(_ar_coefficient(dt_s, p.correlation_time_s), innovations)
@@ -500,7 +514,8 @@ class SimulatedTracker:
         states = view.states[perm]
         truth = view.truth_m[perm]
         offset = self._placement_offset_m(view.base_m[perm] - truth, dt_s)
-        report = truth + offset + self._noise(states, sigma[perm])
+        up = invert_rigid(calibration.world_from_sensor)[:3, :3] @ _WORLD_UP
+        report = truth + offset + self._noise(states, sigma[perm], up)
 
         speeds_m_s = self._speeds_m_s(joints_world, dt_s)[perm]
         self._start_bursts(speeds_m_s, dt_s, now_s, burst_draws)
@@ -512,6 +527,8 @@ class SimulatedTracker:
         return report.copy(), states, (not lost) and tracks_body(states, p)
 
     def _elapsed_s(self, time_s: float) -> float | None:
+        if not math.isfinite(time_s):
+            raise ValueError(f"time_s: expected a finite time, got {time_s!r}")
         if self._time_s is None:
             return None
         if not time_s >= self._time_s:
@@ -524,7 +541,8 @@ class SimulatedTracker:
         """One AR(1) step of the unit-variance states: x = phi x + sqrt(1 - phi^2) e."""
         fresh = math.sqrt(max(0.0, 1.0 - phi * phi))
         self._shared = phi * self._shared + fresh * innovations[:2]
-        self._jitter = phi * self._jitter + fresh * innovations[2:]
+        self._jitter = phi * self._jitter + fresh * innovations[2 : 2 + _NUM_JOINTS]
+        self._hip_vertical = phi * self._hip_vertical + fresh * innovations[-1, :2]
 
     def _placement_offset_m(self, target_m: FloatArray, dt_s: float | None) -> FloatArray:
         """(J, 3) lagged placement relative to the truth: follows ``target_m`` (the view's
@@ -538,12 +556,14 @@ class SimulatedTracker:
             self._offset_m = self._offset_m + follow * (target_m - self._offset_m)
         return self._offset_m
 
-    def _noise(self, states: StateArray, sigma_m: FloatArray) -> FloatArray:
-        """(J, 3) noise of the reported slots: bias + shared (+ pelvis) + the own part, whose
-        sigma follows the state (one process per joint: a state change rescales, no jump)."""
+    def _noise(self, states: StateArray, sigma_m: FloatArray, up: FloatArray) -> FloatArray:
+        """(J, 3) noise of the reported slots: bias + shared (+ pelvis, + hips along ``up``,
+        the world vertical in the sensor frame) + the own part, whose sigma follows the state
+        (one process per joint: a state change rescales it, no jump)."""
         p = self.params
         common = self._bias_m + p.sigma_shared_m * self._shared[0]
         common[_PELVIS] += p.sigma_pelvis_m * self._shared[1]
+        common[_HIPS] += p.sigma_hip_vertical_m * self._hip_vertical[:, None] * up
         own = np.where(
             states == TrackingState.TRACKED,
             sigma_m,
