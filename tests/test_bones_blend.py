@@ -210,12 +210,25 @@ def test_weights_sum_to_one_and_temperature_spreads_them() -> None:
     assert w_hot[0, 2] > w_cold[0, 2]
 
 
-def test_discarded_and_unknown_candidates_get_no_weight() -> None:
-    pos = np.array([[[0.0, 0.0, 0.0]], [[0.01, 0.0, 0.0]], [[np.nan, np.nan, np.nan]]])
-    marg = np.array([[1.0, np.inf, 1.0]])
+def test_unknown_candidates_get_no_weight_and_discarded_count_at_the_worst_cost() -> None:
+    pos = np.array(
+        [[[0.0, 0.0, 0.0]], [[0.01, 0.0, 0.0]], [[np.nan, np.nan, np.nan]], [[0.02, 0, 0]]]
+    )
+    marg = np.array([[1.0, np.inf, 1.0, 1.1]])
     out, w = blend_positions(pos, np.array([0]), marg, 0.05, 0.1)
-    np.testing.assert_array_equal(w, [[1.0, 0.0, 0.0]])
-    np.testing.assert_array_equal(out, [[0.0, 0.0, 0.0]])
+    # The discarded candidate 1 takes the joint's worst finite cost (1.1), like candidate 3.
+    e = np.exp(-0.1 / 0.05)
+    np.testing.assert_allclose(w, [[1 / (1 + 2 * e), e / (1 + 2 * e), 0.0, e / (1 + 2 * e)]])
+    assert np.isfinite(out).all()
+
+
+def test_prior_scales_the_weights_and_cannot_zero_the_anchor() -> None:
+    pos = np.array([[[0.0, 0.0, 0.0]], [[0.02, 0.0, 0.0]]])
+    marg = np.array([[1.0, 1.0]])
+    _, w = blend_positions(pos, np.array([0]), marg, 1.0, 0.1, prior=np.array([[1.0, 0.25]]))
+    np.testing.assert_allclose(w, [[0.8, 0.2]])
+    _, w = blend_positions(pos, np.array([0]), marg, 1.0, 0.1, prior=np.array([[0.0, 0.0]]))
+    np.testing.assert_allclose(w, [[1.0, 0.0]])
 
 
 def test_chosen_candidate_keeps_weight_when_every_marginal_is_infinite() -> None:

@@ -211,16 +211,17 @@ def _mean_error_and_discards(
     strict=False,
 )
 def test_merged_depth_normals_do_not_make_the_fusion_worse(punches_depth: SimSequence) -> None:
-    with_depth, discards = _mean_error_and_discards(
-        FusionParams(), punches_depth, strip_depth=False
-    )
-    no_depth, _ = _mean_error_and_discards(FusionParams(), punches_depth, strip_depth=True)
+    select = FusionParams(mode=FusionMode.SELECT)
+    with_depth, discards = _mean_error_and_discards(select, punches_depth, strip_depth=False)
+    no_depth, _ = _mean_error_and_discards(select, punches_depth, strip_depth=True)
     assert with_depth <= no_depth + 0.0005
     assert discards <= len(punches_depth)
 
 
-def test_own_view_depth_normals_do_not_make_the_fusion_worse(punches_depth: SimSequence) -> None:
-    params = FusionParams(normals=NormalParams(cloud=NormalCloud.OWN))
+def test_own_view_depth_normals_do_not_make_select_worse(punches_depth: SimSequence) -> None:
+    # The paper's select mode; in blend mode the orientation test barely matters (discarded
+    # candidates are still averaged), see docs/evaluation.md.
+    params = FusionParams(mode=FusionMode.SELECT, normals=NormalParams(cloud=NormalCloud.OWN))
     with_depth, discards = _mean_error_and_discards(params, punches_depth, strip_depth=False)
     no_depth, _ = _mean_error_and_discards(params, punches_depth, strip_depth=True)
     assert with_depth <= no_depth + 0.0005
@@ -315,7 +316,7 @@ def test_a_joint_whose_every_candidate_is_discarded_takes_the_least_bad() -> Non
     states = frames[1].states.copy()
     states[head] = TrackingState.INFERRED  # k1's head is the less reliable one (R = 2)
     frames[1] = dataclasses.replace(frames[1], states=states)
-    s = Fuser().step(frames)
+    s = Fuser(FusionParams(mode=FusionMode.SELECT)).step(frames)
     assert s.facing == ("k0", "k1")
     assert s.joint_flags[head] & JointFlag.ALL_DISCARDED
     assert not s.joint_flags[head] & JointFlag.NORMAL_FROM_SKELETON  # its normal was from depth
@@ -344,7 +345,7 @@ def test_profile_sensors_lose_every_torso_candidate_and_keep_the_least_bad() -> 
     # heading) turns away from both, so every torso joint falls back to the least bad.
     rig = rig_at([93.0, -93.0])
     frames = hand_built(rig=rig, mirrored=set())
-    s = Fuser().step(frames)
+    s = Fuser(FusionParams(mode=FusionMode.SELECT)).step(frames)
     assert s.facing == ("k0", "k1")
     torso = [J(n) for n in ("HipCenter", "Spine", "ShoulderCenter", "Head")]
     assert (s.joint_flags[torso] & JointFlag.ALL_DISCARDED).all()

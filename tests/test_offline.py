@@ -149,3 +149,32 @@ def test_fuse_rejects_a_file_that_is_not_a_recording(
     bad.write_bytes(b"hello world, not mcap")
     assert main(["fuse", str(bad), "--out", str(tmp_path / "o.mcap")]) == 1
     assert "not.mcap" in caplog.text
+
+
+def test_weight_grid_covers_the_simplex() -> None:
+    from kinectd.offline.tune import weight_grid
+
+    assert len(weight_grid(0.1)) == 66
+    points = weight_grid(0.5)
+    assert len(points) == 6
+    assert all(abs(w.alpha + w.beta + w.gamma - 1.0) < 1e-12 for w in points)
+    with pytest.raises(ValueError, match="step"):
+        weight_grid(0.3)
+
+
+def test_tune_ranks_grid_points_by_error(session: tuple[Path, Path, Any], tmp_path: Path) -> None:
+    from kinectd.fusion.params import FusionMode, TemporalReference
+    from kinectd.offline.tune import grid, run_tune, write_results
+
+    rec, _, _ = session
+    points = grid(0.5, modes=(FusionMode.SELECT,), references=(TemporalReference.UNIFIED,))
+    results = run_tune([rec], FusionParams(), points)
+    assert len(results) == 6
+    scores = [r.score_m for r in results]
+    assert scores == sorted(scores)
+    assert all(r.mpjpe_m is not None and 0.0 < r.mpjpe_m < 0.2 for r in results)
+    # Different weights really change the fusion: not every grid point scores the same.
+    assert scores[-1] > scores[0]
+    out = tmp_path / "tune.json"
+    write_results(results, out)
+    assert json.loads(out.read_text())[0]["score_m"] == pytest.approx(scores[0])

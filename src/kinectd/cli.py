@@ -89,6 +89,25 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     tune = sub.add_parser("tune", help="grid search of the fusion weights over recordings")
     tune.add_argument("recordings", type=Path, nargs="+")
     tune.add_argument("--step", type=float, default=0.1, help="weight grid step, 1/n (default 0.1)")
+    tune.add_argument(
+        "--max-angle",
+        type=float,
+        nargs="*",
+        default=None,
+        help="also search fusion.facing.max_angle_deg over these values",
+    )
+    tune.add_argument(
+        "--temperature", type=float, nargs="*", default=None, help="blend temperatures to search"
+    )
+    tune.add_argument(
+        "--inlier-radius", type=float, nargs="*", default=None, help="blend inlier radii (m)"
+    )
+    tune.add_argument(
+        "--modes", nargs="*", choices=["select", "blend"], default=["select", "blend"]
+    )
+    tune.add_argument(
+        "--references", nargs="*", choices=["unified", "sensor"], default=["unified", "sensor"]
+    )
     tune.add_argument("--json", type=Path, default=None, help="write every grid point as JSON")
     tune.add_argument("--top", type=int, default=10, help="rows to print (default 10)")
     _add_config(tune)
@@ -196,10 +215,19 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _tune(args: argparse.Namespace) -> int:
+    from kinectd.fusion.params import FusionMode, TemporalReference
     from kinectd.offline.tune import format_results, grid, run_tune, write_results
 
     cfg = _config(args.config)
-    results = run_tune(args.recordings, cfg.fusion, grid(args.step))
+    points = grid(
+        args.step,
+        modes=tuple(FusionMode(m) for m in args.modes),
+        references=tuple(TemporalReference(r) for r in args.references),
+        max_angles_deg=tuple(args.max_angle) if args.max_angle else (None,),
+        temperatures=tuple(args.temperature) if args.temperature else (None,),
+        inlier_radii_m=tuple(args.inlier_radius) if args.inlier_radius else (None,),
+    )
+    results = run_tune(args.recordings, cfg.fusion, points)
     if args.json is not None:
         write_results(results, args.json)
     sys.stdout.write(format_results(results, args.top))

@@ -212,7 +212,7 @@ class Fuser:
             heading = _mean_forward(pos, self._topology)
         c = self._candidate_costs(prep, cand, pos, states, heading)
         choice, unary, pairwise, length_err, flags = self._optimise(pos, c)
-        positions, weights_fc = self._positions(pos, choice, unary, pairwise, flags)
+        positions, weights_fc = self._positions(pos, choice, unary, pairwise, flags, c.ro)
         positions[c.no_candidate] = self._previous_positions()[c.no_candidate]
 
         joints = np.arange(self._topology.num_joints)
@@ -316,16 +316,19 @@ class Fuser:
         unary: FloatArray,
         pairwise: dict[int, FloatArray],
         flags: npt.NDArray[np.uint8],
+        ro: FloatArray,
     ) -> tuple[FloatArray, FloatArray]:
         joints = np.arange(self._topology.num_joints)
         if self.params.mode is FusionMode.BLEND:
             marginals = dp.min_marginals(unary, pairwise, self._topology.parents)
+            blend = self.params.blend
             blended, wts = blend_positions(
                 pos,
                 choice,
                 marginals,
-                self.params.blend.temperature,
-                self.params.blend.inlier_radius_m,
+                blend.temperature,
+                blend.inlier_radius_m,
+                prior=(ro ** -blend.state_power).T,
             )
             flags[(wts > 1e-6).sum(axis=1) > 1] |= np.uint8(JointFlag.BLENDED)
             return blended, wts

@@ -164,13 +164,17 @@ class BlendParams:
     """``blend`` mode: each joint from all inlier candidates."""
 
     # Softmin temperature over the candidates' min-marginal costs (cost units of f).
-    temperature: float = 0.05
+    temperature: float = 1.0
     # Candidates further than this from the best candidate are outliers.
-    inlier_radius_m: float = 0.1
+    inlier_radius_m: float = 0.5
+    # A candidate's weight is multiplied by (R * O)^-state_power (R, O: the paper's tracking
+    # state and occlusion factors); 0 ignores them.
+    state_power: float = 2.0
 
     def __post_init__(self) -> None:
         check_range("temperature", self.temperature, low=0.0, low_open=True)
         check_range("inlier_radius_m", self.inlier_radius_m, low=0.0, low_open=True)
+        check_range("state_power", self.state_power, low=0.0, high=10.0)
 
 
 @dataclass(frozen=True)
@@ -189,7 +193,7 @@ class OneEuroParams:
 
 @dataclass(frozen=True)
 class FusionParams:
-    mode: FusionMode = FusionMode.SELECT
+    mode: FusionMode = FusionMode.BLEND
     weights: Weights = field(default_factory=Weights)
     temporal_reference: TemporalReference = TemporalReference.UNIFIED
     facing: FacingParams = field(default_factory=FacingParams)

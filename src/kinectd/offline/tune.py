@@ -52,12 +52,38 @@ class GridPoint:
     mode: FusionMode
     temporal_reference: TemporalReference
     weights: Weights
+    max_angle_deg: float | None = None  # None: the base configuration's
+    temperature: float | None = None  # blend only; None: the base configuration's
+    inlier_radius_m: float | None = None  # blend only
 
     def label(self) -> str:
         w = self.weights
+        extra = "" if self.max_angle_deg is None else f"/{self.max_angle_deg:g}deg"
+        if self.temperature is not None:
+            extra += f"/T={self.temperature:g}"
+        if self.inlier_radius_m is not None:
+            extra += f"/r={self.inlier_radius_m:g}m"
         return (
             f"{self.mode.value}/{self.temporal_reference.value}/"
-            f"a={w.alpha:.2f},b={w.beta:.2f},g={w.gamma:.2f}"
+            f"a={w.alpha:.2f},b={w.beta:.2f},g={w.gamma:.2f}{extra}"
+        )
+
+    def apply(self, base: FusionParams) -> FusionParams:
+        facing = base.facing
+        if self.max_angle_deg is not None:
+            facing = replace(facing, max_angle_deg=self.max_angle_deg)
+        blend = base.blend
+        if self.temperature is not None:
+            blend = replace(blend, temperature=self.temperature)
+        if self.inlier_radius_m is not None:
+            blend = replace(blend, inlier_radius_m=self.inlier_radius_m)
+        return replace(
+            base,
+            mode=self.mode,
+            temporal_reference=self.temporal_reference,
+            weights=self.weights,
+            facing=facing,
+            blend=blend,
         )
 
 
@@ -91,10 +117,20 @@ def grid(
     step: float,
     modes: Sequence[FusionMode] = (FusionMode.SELECT, FusionMode.BLEND),
     references: Sequence[TemporalReference] = (TemporalReference.UNIFIED, TemporalReference.SENSOR),
+    max_angles_deg: Sequence[float | None] = (None,),
+    temperatures: Sequence[float | None] = (None,),
+    inlier_radii_m: Sequence[float | None] = (None,),
 ) -> list[GridPoint]:
-    return [
-        GridPoint(m, r, w) for m, r, w in itertools.product(modes, references, weight_grid(step))
-    ]
+    """The product of modes, temporal references, facing angles and the weight simplex; blend
+    points also range over the temperatures and inlier radii."""
+    points = []
+    for m, r, a, w in itertools.product(modes, references, max_angles_deg, weight_grid(step)):
+        if m is FusionMode.SELECT:
+            points.append(GridPoint(m, r, w, a))
+            continue
+        for t, radius in itertools.product(temperatures, inlier_radii_m):
+            points.append(GridPoint(m, r, w, a, t, radius))
+    return points
 
 
 def _load(recording: Path, fps: float) -> _Take:
@@ -159,10 +195,7 @@ def run_tune(
         take = _load(path, fps)
         log.info("%s: %d frame sets, %d grid points", path, len(take.frame_sets), len(points))
         for p in points:
-            params = replace(
-                base, mode=p.mode, temporal_reference=p.temporal_reference, weights=p.weights
-            )
-            positions, ideal_m = _run(take, params)
+            positions, ideal_m = _run(take, p.apply(base))
             scores[p].append(_score(take, positions, ideal_m))
     results = [_summarise(p, s) for p, s in scores.items()]
     return sorted(results, key=lambda r: (r.score_m, r.point.label()))
@@ -175,6 +208,9 @@ def _row(r: GridResult) -> dict[str, object]:
         "alpha": r.point.weights.alpha,
         "beta": r.point.weights.beta,
         "gamma": r.point.weights.gamma,
+        "max_angle_deg": r.point.max_angle_deg,
+        "temperature": r.point.temperature,
+        "inlier_radius_m": r.point.inlier_radius_m,
         "score_m": r.score_m,
         "mpjpe_m": r.mpjpe_m,
         "lr_swap_rate": r.lr_swap_rate,
@@ -188,9 +224,9 @@ def write_results(results: Sequence[GridResult], out: Path) -> None:
 
 
 def format_results(results: Sequence[GridResult], top: int) -> str:
-    lines = [f"{'rank':>4} {'grid point':<44} {'score':>8} {'MPJPE cm':>9} {'swaps %':>8}"]
+    lines = [f"{'rank':>4} {'grid point':<60} {'score':>8} {'MPJPE cm':>9} {'swaps %':>8}"]
     for i, r in enumerate(results[:top]):
         mpjpe = f"{r.mpjpe_m * 100:.2f}" if r.mpjpe_m is not None else "-"
         swaps = f"{r.lr_swap_rate * 100:.1f}" if r.lr_swap_rate is not None else "-"
-        lines.append(f"{i + 1:>4} {r.point.label():<44} {r.score_m:8.4f} {mpjpe:>9} {swaps:>8}")
+        lines.append(f"{i + 1:>4} {r.point.label():<60} {r.score_m:8.4f} {mpjpe:>9} {swaps:>8}")
     return "\n".join(lines) + "\n"
