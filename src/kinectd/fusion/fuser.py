@@ -328,7 +328,7 @@ class Fuser:
                 marginals,
                 blend.temperature,
                 blend.inlier_radius_m,
-                prior=(ro ** -blend.state_power).T,
+                prior=(ro**-blend.state_power).T,
             )
             flags[(wts > 1e-6).sum(axis=1) > 1] |= np.uint8(JointFlag.BLENDED)
             return blended, wts
