@@ -50,7 +50,8 @@ def blend_positions(
     inlier[joints, choice] = True
     finite = np.isfinite(marginals)
     worst = np.max(np.where(finite, marginals, -np.inf), axis=1, keepdims=True)
-    costs = np.where(finite, marginals, worst)
+    # A joint whose every candidate was discarded ranks them all equal.
+    costs = np.where(finite, marginals, np.where(np.isfinite(worst), worst, 0.0))
     best = costs[joints, choice][:, None]
     logits = np.where(inlier, -np.maximum(costs - best, 0.0) / temperature, -np.inf)
     logits = np.where(np.isnan(logits), -np.inf, logits)
