@@ -231,8 +231,8 @@ def test_prior_scales_the_weights_and_cannot_zero_the_anchor() -> None:
     np.testing.assert_allclose(w, [[1.0, 0.0]])
 
 
-def test_chosen_candidate_keeps_weight_when_every_marginal_is_infinite() -> None:
-    pos = np.array([[[0.0, 0.0, 0.0]], [[0.01, 0.0, 0.0]]])
-    out, w = blend_positions(pos, np.array([1]), np.array([[np.inf, np.inf]]), 0.05, 0.1)
-    np.testing.assert_array_equal(w, [[0.0, 1.0]])
-    np.testing.assert_array_equal(out, [[0.01, 0.0, 0.0]])
+def test_every_marginal_infinite_ranks_the_inliers_equally() -> None:
+    pos = np.array([[[0.0, 0.0, 0.0]], [[0.01, 0.0, 0.0]], [[0.5, 0.0, 0.0]]])
+    out, w = blend_positions(pos, np.array([1]), np.array([[np.inf, np.inf, np.inf]]), 0.05, 0.1)
+    np.testing.assert_allclose(w, [[0.5, 0.5, 0.0]])  # the third is 0.49 m away: an outlier
+    np.testing.assert_allclose(out, [[0.005, 0.0, 0.0]])
