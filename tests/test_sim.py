@@ -48,21 +48,7 @@ from kinectd.skeleton import KINECT_V1, TrackingState
 J = {name: i for i, name in enumerate(KINECT_V1.joints)}
 NO_ENV = Environment(floor=False)
 # Every random part of the tracker off: positions are the deterministic model.
-QUIET = KinectNoise(
-    sigma_torso_m=0.0,
-    sigma_girdle_m=0.0,
-    sigma_limb_m=0.0,
-    sigma_knee_m=0.0,
-    sigma_knee_flexed_m=0.0,
-    sigma_extremity_m=0.0,
-    sigma_shared_m=0.0,
-    sigma_pelvis_m=0.0,
-    sigma_hip_vertical_m=0.0,
-    sigma_bias_m=0.0,
-    sigma_inferred_m=0.0,
-    sigma_not_tracked_m=0.0,
-    profile_inferred_prob=0.0,
-)
+QUIET = KinectNoise().without_jitter()
 
 
 def _sphere(centre: tuple[float, float, float], radius_m: float) -> Capsules:

@@ -36,22 +36,7 @@ J = {name: i for i, name in enumerate(KINECT_V1.joints)}
 FPS = 30.0
 RIG = ring_rig()
 # Every random part off and no failures: each test switches on what it measures.
-QUIET = KinectNoise(
-    sigma_torso_m=0.0,
-    sigma_girdle_m=0.0,
-    sigma_limb_m=0.0,
-    sigma_knee_m=0.0,
-    sigma_knee_flexed_m=0.0,
-    sigma_extremity_m=0.0,
-    sigma_shared_m=0.0,
-    sigma_pelvis_m=0.0,
-    sigma_hip_vertical_m=0.0,
-    sigma_bias_m=0.0,
-    sigma_inferred_m=0.0,
-    sigma_not_tracked_m=0.0,
-    profile_inferred_prob=0.0,
-    burst_rate_per_s=0.0,
-)
+QUIET = dataclasses.replace(KinectNoise().without_jitter(), burst_rate_per_s=0.0)
 # The same independent jitter on every joint (knees straight or not), nothing else.
 JITTER = dataclasses.replace(
     QUIET,

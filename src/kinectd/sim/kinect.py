@@ -33,7 +33,8 @@ H x W depth pixels.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -241,6 +242,13 @@ class KinectNoise:
             raise ValueError(
                 f"burst_duration_s: expected 0 < min <= max, got {self.burst_duration_s!r}"
             )
+
+    def without_jitter(self) -> KinectNoise:
+        """The same tracker with every random error off (all ``sigma_*`` knobs 0 and no
+        random INFERRED limbs in profile): positions are the deterministic model plus
+        whatever failure bursts ``burst_rate_per_s`` still starts."""
+        zeroed: dict[str, Any] = {f.name: 0.0 for f in fields(self) if f.name.startswith("sigma_")}
+        return replace(self, profile_inferred_prob=0.0, **zeroed)
 
     def joint_sigmas_m(self) -> FloatArray:
         """(J,) per-axis independent jitter of each tracked joint, knees straight."""
