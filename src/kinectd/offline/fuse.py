@@ -149,6 +149,10 @@ def _frames(recording: Path, inputs: _Inputs, stats: ReadStats) -> Iterator[Fram
         yield frame
 
 
+# (C, J, 3) world joints, (C, J) states, (C,) skeleton present.
+_Lifted = tuple[FloatArray, npt.NDArray[np.uint8], npt.NDArray[np.bool_]]
+
+
 def _world_joints(
     frames: Sequence[FrameMessage | None],
 ) -> tuple[FloatArray, npt.NDArray[np.uint8], npt.NDArray[np.bool_]]:
@@ -224,17 +228,20 @@ class _Job:
         if self.shared is not None:
             self.shared.new_frame_set()
         results = {name: fuser.step(sensor_frames) for name, fuser in self.fusers.items()}
-        unified = results[UNIFIED]
+        evaluation = None
         if self.request.baselines:
+            unified = results[UNIFIED]
             results[self.request.params.mode.value] = unified
-            results.update(self._baselines(unified, present))
-        self._write(matched, results)
+            lifted = _world_joints(present)
+            results.update(self._baselines(unified, present, lifted))
+            evaluation = self._evaluation(matched, results, lifted)
+        self._write(matched, results, evaluation)
         self.seq += 1
 
     def _baselines(
-        self, unified: UnifiedSkeleton, present: Sequence[FrameMessage]
+        self, unified: UnifiedSkeleton, present: Sequence[FrameMessage], lifted: _Lifted
     ) -> dict[str, UnifiedSkeleton]:
-        joints, states, valid = _world_joints(present)
+        joints, states, valid = lifted
         facing = np.array([m.sensor in unified.facing for m in present], dtype=np.bool_)
         pos_f, w_f = mean_facing(joints, states, facing & valid)
         pos_c, w_c = confidence_weighted(joints, states, valid)
@@ -243,8 +250,15 @@ class _Job:
             "confidence_weighted": _baseline_skeleton(unified, pos_c, w_c, states),
         }
 
+    def _evaluation(
+        self, matched: MatchedSet, results: Mapping[str, UnifiedSkeleton], lifted: _Lifted
+    ) -> FrameSetEvaluation:
+        ideal = self.fusers[UNIFIED].bone_lengths.ideal_lengths_m()
+        bbox = self._bbox(matched, results, lifted)
+        return FrameSetEvaluation(self.seq, bbox, tuple(ideal.tolist()))
+
     def _bbox(
-        self, matched: MatchedSet, results: Mapping[str, UnifiedSkeleton]
+        self, matched: MatchedSet, results: Mapping[str, UnifiedSkeleton], lifted: _Lifted
     ) -> dict[str, float]:
         present = matched.frames
         views = []
@@ -258,7 +272,7 @@ class _Job:
             name: bbox_error(s.positions_m, cloud, self.half_widths_m)
             for name, s in results.items()
         }
-        joints, _, valid = _world_joints(present)
+        joints, _, valid = lifted
         for c, m in enumerate(present):
             if valid[c]:
                 out[f"sensor:{m.sensor}"] = bbox_error(joints[c], cloud, self.half_widths_m)
@@ -268,7 +282,12 @@ class _Job:
             out[TRUTH] = bbox_error(np.mean(truths, axis=0), cloud, self.half_widths_m)
         return out
 
-    def _write(self, matched: MatchedSet, results: Mapping[str, UnifiedSkeleton]) -> None:
+    def _write(
+        self,
+        matched: MatchedSet,
+        results: Mapping[str, UnifiedSkeleton],
+        evaluation: FrameSetEvaluation | None,
+    ) -> None:
         present = matched.frames
         stamp_ns = max(m.host_ts_ns for m in present)
         fused = tuple(FusedFrame(m.sensor, m.seq, m.host_ts_ns) for m in present)
@@ -279,11 +298,7 @@ class _Job:
         for name, skeleton in results.items():
             msg = SkeletonMessage(name, self.seq, stamp_ns, 0, fused, skeleton)
             self.writer.write(encode_skeleton(msg), stamp_ns)
-        if self.request.baselines:
-            ideal = self.fusers[UNIFIED].bone_lengths.ideal_lengths_m()
-            evaluation = FrameSetEvaluation(
-                self.seq, self._bbox(matched, results), tuple(ideal.tolist())
-            )
+        if evaluation is not None:
             self.writer.write(encode_evaluation(evaluation), stamp_ns)
 
 
