@@ -148,7 +148,7 @@ class BoneLengthParams:
     """Ideal bone lengths for Psi: estimated from the first frames, or from a profile file."""
 
     # Frame sets whose tracked bones (both ends tracked, facing sensors) feed the estimate.
-    warmup_frames: int = 30
+    warmup_frames: int = 90
     # A bone contributes to Psi only once it has this many samples.
     min_samples: int = 5
     # Actor profile (TOML, bone name -> metres); empty: estimate automatically.
