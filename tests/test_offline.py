@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from kinectd.cli import main
@@ -178,3 +179,27 @@ def test_tune_ranks_grid_points_by_error(session: tuple[Path, Path, Any], tmp_pa
     out = tmp_path / "tune.json"
     write_results(results, out)
     assert json.loads(out.read_text())[0]["score_m"] == pytest.approx(scores[0])
+
+
+def test_shared_detections_run_each_search_once_per_frame_set() -> None:
+    from kinectd.fusion.types import FaceBox, FaceSearch
+    from kinectd.offline.fuse import SharedDetections
+
+    calls: list[FaceSearch] = []
+
+    class Counting:
+        def detect(self, rgb: np.ndarray, search: FaceSearch) -> list[FaceBox]:
+            calls.append(search)
+            return [FaceBox(1, 2, 3, 4, "frontal")]
+
+    shared = SharedDetections(Counting())
+    rgb = np.zeros((4, 4, 3), dtype=np.uint8)
+    search = FaceSearch(0, 0, 4, 4, 1, 4, 1.0)
+    assert shared.detect(rgb, search) == shared.detect(rgb, search)
+    assert len(calls) == 1
+    other = FaceSearch(0, 0, 4, 4, 1, 4, 1.0, profiles=False)
+    shared.detect(rgb, other)
+    assert len(calls) == 2
+    shared.new_frame_set()
+    shared.detect(rgb, search)
+    assert len(calls) == 3
