@@ -203,3 +203,17 @@ def test_shared_detections_run_each_search_once_per_frame_set() -> None:
     shared.new_frame_set()
     shared.detect(rgb, search)
     assert len(calls) == 3
+
+
+def test_fusion_without_baselines_keeps_the_bone_length_metric(
+    session: tuple[Path, Path, Any], tmp_path: Path
+) -> None:
+    rec, _, _ = session
+    out = tmp_path / "only.mcap"
+    result = run_fuse(FuseRequest(rec, out, FusionParams(), baselines=False), None)
+    assert result.frame_sets > 100
+    report, _ = evaluate(out)
+    assert set(report["methods"]) == {"unified", "best_single"} | {f"sensor:k{i}" for i in range(4)}
+    unified = report["methods"]["unified"]
+    assert unified["bone_length_abs_dev_mean_m"] is not None
+    assert unified["bbox_error"] is None  # the bounding-box metric needs the baselines run

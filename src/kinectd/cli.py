@@ -77,7 +77,9 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "--mode", choices=["select", "blend"], default=None, help="override fusion.mode"
     )
     fuse.add_argument(
-        "--no-baselines", action="store_true", help="only the configured mode (no evaluation data)"
+        "--no-baselines",
+        action="store_true",
+        help="only the configured mode (no baselines, no bounding-box metric)",
     )
     _add_config(fuse)
 

@@ -228,14 +228,16 @@ class _Job:
         if self.shared is not None:
             self.shared.new_frame_set()
         results = {name: fuser.step(sensor_frames) for name, fuser in self.fusers.items()}
-        evaluation = None
+        bbox: dict[str, float] = {}
         if self.request.baselines:
             unified = results[UNIFIED]
             results[self.request.params.mode.value] = unified
             lifted = _world_joints(present)
             results.update(self._baselines(unified, present, lifted))
-            evaluation = self._evaluation(matched, results, lifted)
-        self._write(matched, results, evaluation)
+            bbox = self._bbox(matched, results, lifted)
+        # The ideal lengths always go out: the paper's bone-length metric needs nothing else.
+        ideal = self.fusers[UNIFIED].bone_lengths.ideal_lengths_m()
+        self._write(matched, results, FrameSetEvaluation(self.seq, bbox, tuple(ideal.tolist())))
         self.seq += 1
 
     def _baselines(
@@ -249,13 +251,6 @@ class _Job:
             "mean_facing": _baseline_skeleton(unified, pos_f, w_f, states),
             "confidence_weighted": _baseline_skeleton(unified, pos_c, w_c, states),
         }
-
-    def _evaluation(
-        self, matched: MatchedSet, results: Mapping[str, UnifiedSkeleton], lifted: _Lifted
-    ) -> FrameSetEvaluation:
-        ideal = self.fusers[UNIFIED].bone_lengths.ideal_lengths_m()
-        bbox = self._bbox(matched, results, lifted)
-        return FrameSetEvaluation(self.seq, bbox, tuple(ideal.tolist()))
 
     def _bbox(
         self, matched: MatchedSet, results: Mapping[str, UnifiedSkeleton], lifted: _Lifted
@@ -286,7 +281,7 @@ class _Job:
         self,
         matched: MatchedSet,
         results: Mapping[str, UnifiedSkeleton],
-        evaluation: FrameSetEvaluation | None,
+        evaluation: FrameSetEvaluation,
     ) -> None:
         present = matched.frames
         stamp_ns = max(m.host_ts_ns for m in present)
@@ -298,8 +293,7 @@ class _Job:
         for name, skeleton in results.items():
             msg = SkeletonMessage(name, self.seq, stamp_ns, 0, fused, skeleton)
             self.writer.write(encode_skeleton(msg), stamp_ns)
-        if evaluation is not None:
-            self.writer.write(encode_evaluation(evaluation), stamp_ns)
+        self.writer.write(encode_evaluation(evaluation), stamp_ns)
 
 
 @dataclass(frozen=True)
