@@ -88,6 +88,9 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
 
+    info = sub.add_parser("info", help="channels, durations, rates and drops of a recording")
+    info.add_argument("recording", type=Path)
+
     tune = sub.add_parser("tune", help="grid search of the fusion weights over recordings")
     tune.add_argument("recordings", type=Path, nargs="+")
     tune.add_argument("--step", type=float, default=0.1, help="weight grid step, 1/n (default 0.1)")
@@ -242,6 +245,13 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo(args.config, args.seconds, args.motion, args.mode, args.seed, sys.stdout)
 
 
+def _info(args: argparse.Namespace) -> int:
+    from kinectd.offline.info import format_info, recording_info
+
+    sys.stdout.write(format_info(recording_info(args.recording)))
+    return 0
+
+
 _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "demo": _demo,
     "check-config": lambda args: _check_config(args.path),
@@ -249,6 +259,7 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "fuse": _fuse,
     "evaluate": _evaluate,
     "tune": _tune,
+    "info": _info,
 }
 
 

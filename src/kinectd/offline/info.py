@@ -1,0 +1,90 @@
+"""``kinectd info``: what a recording holds: channels, durations, rates and dropped frames.
+
+Drops are counted from the device's frame counter: a ``frame.<sensor>`` message carries
+``frame_index``, which skips the frames the sensor or the host lost, so the gaps between
+consecutive indices are the frames that never reached the recording.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from kinectd.protocol.codec import ProtocolError, decode
+from kinectd.protocol.messages import FRAME_PREFIX
+from kinectd.recording.mcap_file import RecordingSummary, read_recording, summarize
+
+
+@dataclass
+class FrameCounter:
+    """Frame-index bookkeeping of one sensor."""
+
+    frames: int = 0
+    dropped: int = 0
+    restarts: int = 0  # the counter went backwards (a restarted capture)
+    last_index: int | None = None
+
+    def add(self, frame_index: int) -> None:
+        if self.last_index is not None:
+            step = frame_index - self.last_index
+            if step > 1:
+                self.dropped += step - 1
+            elif step <= 0:
+                self.restarts += 1
+        self.frames += 1
+        self.last_index = frame_index
+
+    @property
+    def drop_fraction(self) -> float:
+        total = self.frames + self.dropped
+        return self.dropped / total if total else 0.0
+
+
+@dataclass
+class RecordingInfo:
+    summary: RecordingSummary
+    sensors: dict[str, FrameCounter] = field(default_factory=dict)
+    undecodable: int = 0
+
+
+def recording_info(path: Path) -> RecordingInfo:
+    info = RecordingInfo(summarize(path))
+    for rec in read_recording(path, topics=[FRAME_PREFIX]):
+        try:
+            header = decode(rec.parts).header
+            index = header["frame_index"]
+        except (ProtocolError, KeyError):
+            info.undecodable += 1
+            continue
+        if not isinstance(index, int):
+            info.undecodable += 1
+            continue
+        sensor = rec.topic[len(FRAME_PREFIX) :]
+        info.sensors.setdefault(sensor, FrameCounter()).add(index)
+    return info
+
+
+def format_info(info: RecordingInfo) -> str:
+    s = info.summary
+    lines = [
+        f"{s.path}: {s.messages} messages, {s.duration_ns / 1e9:.2f} s",
+    ]
+    if s.stats.truncated_at_byte is not None:
+        lines.append(f"  truncated: readable up to byte {s.stats.truncated_at_byte}")
+    if s.stats.bad_messages or s.stats.damaged_records or info.undecodable:
+        lines.append(
+            f"  skipped: {s.stats.bad_messages} bad messages, {s.stats.damaged_records} damaged "
+            f"records, {info.undecodable} undecodable frames"
+        )
+    for key, value in sorted(s.metadata.items()):
+        lines.append(f"  {key}: {value}")
+    lines.append(f"  {'topic':<28} {'messages':>8} {'rate Hz':>8} {'dropped':>12}")
+    for t in s.topics:
+        rate = f"{t.rate_hz:.2f}" if t.rate_hz is not None else "-"
+        dropped = "-"
+        if t.topic.startswith(FRAME_PREFIX):
+            counter = info.sensors.get(t.topic[len(FRAME_PREFIX) :])
+            if counter is not None:
+                dropped = f"{counter.dropped} ({counter.drop_fraction * 100:.1f} %)"
+        lines.append(f"  {t.topic:<28} {t.messages:>8} {rate:>8} {dropped:>12}")
+    return "\n".join(lines) + "\n"
