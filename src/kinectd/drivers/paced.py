@@ -1,0 +1,113 @@
+"""Pacing and looping of a finite stream of timed frames (shared by the replay and sim drivers).
+
+A *lap* is one pass over the source: (t_ns, frame) items with t_ns increasing (the recorded
+host stamps, or the simulated ones). Played in real time, item k of a lap is due at
+``start + lap_offset + (t_k - t_0)`` on the injected clock; looped, each lap continues the
+previous one's time line, frame counter and device clock one frame period after its end, so
+a consumer sees one unbroken stream.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Generator
+from dataclasses import replace
+
+from kinectd.clock import Clock
+from kinectd.drivers.base import DriverFrame, Pacing
+
+_DEVICE_WRAP = 2**32
+
+Lap = Generator[tuple[int, DriverFrame], None, None]
+
+
+class PacedStream:
+    """``read(timeout_s)`` over laps made by ``make_lap(lap_number)``."""
+
+    def __init__(
+        self,
+        make_lap: Callable[[int], Lap],
+        *,
+        pacing: Pacing,
+        loop: bool,
+        clock: Clock,
+        period_ns: int = 33_333_333,
+    ) -> None:
+        self._make_lap = make_lap
+        self._pacing = pacing
+        self._loop = loop
+        self._clock = clock
+        self._period_ns = period_ns
+        self._lap_number = 0
+        self._lap: Lap = make_lap(0)
+        self._pending: tuple[int, DriverFrame] | None = None
+        self._start_ns: int | None = None  # clock time at which the first item was due
+        self._t0_ns: int | None = None  # stream time of the first item
+        self._lap_base: tuple[int, DriverFrame] | None = None  # where the next lap continues
+        self._shift_ns = 0  # added to the current lap's source times
+        self._index_shift = 0
+        self._device_shift_us = 0
+        self._last: tuple[int, DriverFrame] | None = None
+        self.finished = False
+
+    def close(self) -> None:
+        """Close the current lap (and whatever file or generator it holds)."""
+        self._lap.close()
+        self.finished = True
+
+    def read(self, timeout_s: float) -> DriverFrame | None:
+        item = self._peek()
+        if item is None:
+            return None
+        t_ns, frame = item
+        if self._pacing is Pacing.REALTIME and not self._wait_until(t_ns, timeout_s):
+            return None
+        self._pending = None
+        self._last = item
+        return frame
+
+    def _peek(self) -> tuple[int, DriverFrame] | None:
+        if self._pending is None and not self.finished:
+            self._pending = self._next()
+        return self._pending
+
+    def _next(self) -> tuple[int, DriverFrame] | None:
+        item = next(self._lap, None)
+        if item is None and self._loop and self._last is not None:
+            self._lap_number += 1
+            self._lap = self._make_lap(self._lap_number)
+            self._lap_base = (self._last[0] + self._period_ns, self._last[1])
+            item = next(self._lap, None)
+        if item is None:
+            self.finished = True
+            return None
+        return self._shifted(*item)
+
+    def _shifted(self, t_ns: int, frame: DriverFrame) -> tuple[int, DriverFrame]:
+        if self._lap_base is not None:
+            # First item of a new lap: continue the time line, counter and device clock.
+            next_t_ns, last = self._lap_base
+            self._shift_ns = next_t_ns - t_ns
+            self._index_shift = last.frame_index + 1 - frame.frame_index
+            self._device_shift_us = last.device_ts_us + self._period_ns // 1000 - frame.device_ts_us
+            self._lap_base = None
+        shifted_ns = t_ns + self._shift_ns
+        if self._t0_ns is None:
+            self._t0_ns = shifted_ns
+        out = replace(
+            frame,
+            frame_index=frame.frame_index + self._index_shift,
+            device_ts_us=(frame.device_ts_us + self._device_shift_us) % _DEVICE_WRAP,
+        )
+        return shifted_ns, out
+
+    def _wait_until(self, t_ns: int, timeout_s: float) -> bool:
+        """Sleep until the item stamped ``t_ns`` is due; False if that is beyond the timeout."""
+        now_ns = self._clock.monotonic_ns()
+        if self._start_ns is None or self._t0_ns is None:
+            self._start_ns, self._t0_ns = now_ns, t_ns
+        wait_s = (self._start_ns + (t_ns - self._t0_ns) - now_ns) / 1e9
+        if wait_s > timeout_s:
+            self._clock.sleep(timeout_s)
+            return False
+        self._clock.sleep(wait_s)
+        return True

@@ -1,0 +1,98 @@
+"""``replay`` driver: one sensor's frames from a recording, at the recorded pace or at once,
+optionally looped (the default driver of tests and the demo)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+
+from kinectd.clock import Clock, SystemClock
+from kinectd.drivers.base import Capabilities, DriverError, DriverFrame, Pacing
+from kinectd.drivers.paced import Lap, PacedStream
+from kinectd.protocol.codec import ProtocolError, decode
+from kinectd.protocol.messages import FRAME_PREFIX, FrameMessage, frame_from_envelope, frame_topic
+from kinectd.recording.mcap_file import read_recording, summarize
+
+log = logging.getLogger(__name__)
+
+
+def driver_frame(msg: FrameMessage) -> DriverFrame:
+    """What the sensor delivered, without what the capture process added (stamps, pose)."""
+    return DriverFrame(
+        device_ts_us=msg.device_ts_us,
+        frame_index=msg.frame_index,
+        depth_mm=msg.depth_mm,
+        rgb=msg.rgb,
+        joints_m=msg.joints_m,
+        states=msg.states,
+        skeleton_valid=msg.skeleton_valid,
+        player_index=msg.player_index,
+    )
+
+
+class ReplayDriver:
+    """Plays ``frame.<sensor>`` of ``path``; frames stamped by their recorded host time."""
+
+    def __init__(
+        self,
+        path: Path,
+        sensor: str,
+        *,
+        pacing: Pacing = Pacing.REALTIME,
+        loop: bool = False,
+        clock: Clock | None = None,
+    ) -> None:
+        self._path = path
+        self._topic = frame_topic(sensor)
+        self.bad_messages = 0
+        first = self._first_frame()
+        self._capabilities = Capabilities(
+            depth=first.depth_mm is not None,
+            rgb=first.rgb is not None,
+            skeleton=first.joints_m is not None,
+        )
+        self._stream = PacedStream(
+            self._lap, pacing=pacing, loop=loop, clock=clock or SystemClock()
+        )
+
+    def _first_frame(self) -> FrameMessage:
+        for _, msg in self._messages():
+            return msg
+        sensors = sorted(
+            t.topic[len(FRAME_PREFIX) :]
+            for t in summarize(self._path).topics
+            if t.topic.startswith(FRAME_PREFIX)
+        )
+        raise DriverError(
+            f"{self._path}: no {self._topic} messages; the recording's sensors: "
+            f"{', '.join(sensors) or 'none'}"
+        )
+
+    def _messages(self) -> Iterator[tuple[int, FrameMessage]]:
+        for rec in read_recording(self._path, topics=[self._topic]):
+            if rec.topic != self._topic:
+                continue  # "frame.k1" also prefixes "frame.k10"
+            try:
+                yield rec.log_time_ns, frame_from_envelope(decode(rec.parts))
+            except ProtocolError as exc:
+                self.bad_messages += 1
+                log.warning("%s: dropped a bad %s message: %s", self._path, self._topic, exc)
+
+    def _lap(self, lap_number: int) -> Lap:
+        for t_ns, msg in self._messages():
+            yield t_ns, driver_frame(msg)
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return self._capabilities
+
+    @property
+    def finished(self) -> bool:
+        return self._stream.finished
+
+    def read(self, timeout_s: float) -> DriverFrame | None:
+        return self._stream.read(timeout_s)
+
+    def close(self) -> None:
+        self._stream.close()

@@ -1,0 +1,132 @@
+"""Replay and sim drivers, pacing and looping, on real recordings and an injected clock."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinectd.clock import ManualClock
+from kinectd.config import Config
+from kinectd.drivers.base import DriverError, DriverFrame, Pacing
+from kinectd.drivers.replay import ReplayDriver
+from kinectd.drivers.sim import SimDriver
+from kinectd.offline.simulate import SimulateRequest, run_simulate
+from kinectd.protocol.codec import decode
+from kinectd.protocol.messages import FrameMessage, frame_from_envelope
+from kinectd.recording.mcap_file import read_recording
+from kinectd.sim.rig import ring_rig
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("drivers") / "r.mcap"
+    request = SimulateRequest(
+        "builtin:turn_in_place", out, seconds=1.0, sensors=2, seed=5, with_rgb=False
+    )
+    run_simulate(request, Config())
+    return out
+
+
+def _recorded(path: Path, sensor: str) -> list[tuple[int, FrameMessage]]:
+    out = []
+    for rec in read_recording(path, topics=[f"frame.{sensor}"]):
+        msg = frame_from_envelope(decode(rec.parts))
+        out.append((rec.log_time_ns, msg))
+    return out
+
+
+def _drain(driver: ReplayDriver | SimDriver, limit: int = 10_000) -> list[DriverFrame]:
+    frames = []
+    for _ in range(limit):
+        f = driver.read(timeout_s=1.0)
+        if f is None:
+            if driver.finished:
+                break
+            continue
+        frames.append(f)
+    return frames
+
+
+def test_replay_fast_gives_every_frame_bit_exact_then_ends(recording: Path) -> None:
+    expected = _recorded(recording, "k1")
+    driver = ReplayDriver(recording, "k1", pacing=Pacing.FAST)
+    frames = _drain(driver)
+    assert driver.finished
+    assert driver.read(0.1) is None
+    assert len(frames) == len(expected) > 20
+    for got, (_, msg) in zip(frames, expected, strict=True):
+        assert got.frame_index == msg.frame_index
+        assert got.device_ts_us == msg.device_ts_us
+        np.testing.assert_array_equal(got.depth_mm, msg.depth_mm)
+        np.testing.assert_array_equal(got.joints_m, msg.joints_m)
+    assert driver.capabilities.depth
+    assert driver.capabilities.skeleton
+    assert not driver.capabilities.rgb
+
+
+def test_replay_realtime_sleeps_the_recorded_intervals(recording: Path) -> None:
+    expected = _recorded(recording, "k0")
+    clock = ManualClock(start_ns=5_000_000_000)
+    driver = ReplayDriver(recording, "k0", clock=clock)
+    frames = _drain(driver)
+    assert len(frames) == len(expected)
+    span_ns = expected[-1][0] - expected[0][0]
+    assert clock.monotonic_ns() - 5_000_000_000 == pytest.approx(span_ns, abs=len(frames))
+
+
+def test_replay_read_times_out_between_frames(recording: Path) -> None:
+    clock = ManualClock()
+    driver = ReplayDriver(recording, "k0", clock=clock)
+    assert driver.read(timeout_s=1.0) is not None
+    # The next frame is ~33 ms away: a 5 ms wait returns nothing and sleeps exactly 5 ms.
+    assert driver.read(timeout_s=0.005) is None
+    assert clock.slept_s[-1] == 0.005
+    assert driver.read(timeout_s=1.0) is not None
+
+
+def test_replay_loop_continues_counter_and_device_clock(recording: Path) -> None:
+    n = len(_recorded(recording, "k0"))
+    driver = ReplayDriver(recording, "k0", pacing=Pacing.FAST, loop=True)
+    frames = [driver.read(1.0) for _ in range(2 * n + 3)]
+    assert all(f is not None for f in frames)
+    index = [f.frame_index for f in frames if f is not None]
+    assert all(b > a for a, b in itertools.pairwise(index))
+    device = np.array([f.device_ts_us for f in frames if f is not None], dtype=np.int64)
+    steps = np.diff(device) % 2**32
+    assert (steps > 0).all()
+    assert steps.max() < 7 * 33_334  # the longest burst of drops, never a jump back
+    assert not driver.finished
+
+
+def test_replay_of_an_unknown_sensor_names_the_recorded_ones(recording: Path) -> None:
+    with pytest.raises(DriverError, match=r"no frame\.k9 messages.*k0, k1"):
+        ReplayDriver(recording, "k9")
+
+
+def test_sim_driver_streams_one_sensor_reproducibly() -> None:
+    cal = ring_rig(2)[1]
+    a = SimDriver("k1", cal, index=1, seconds=0.5, with_rgb=False, pacing=Pacing.FAST, loop=False)
+    b = SimDriver("k1", cal, index=1, seconds=0.5, with_rgb=False, pacing=Pacing.FAST, loop=False)
+    c = SimDriver("k1", cal, index=2, seconds=0.5, with_rgb=False, pacing=Pacing.FAST, loop=False)
+    fa, fb, fc = _drain(a), _drain(b), _drain(c)
+    assert 10 <= len(fa) <= 16
+    assert fa[0].depth_mm is not None
+    assert fa[0].joints_m is not None
+    np.testing.assert_array_equal(fa[3].joints_m, fb[3].joints_m)
+    assert not np.array_equal(fa[3].joints_m, fc[3].joints_m)  # type: ignore[arg-type]
+
+
+def test_sim_driver_loops_with_an_unbroken_counter() -> None:
+    clock = ManualClock()
+    driver = SimDriver("k0", ring_rig(1)[0], seconds=0.3, with_rgb=False, clock=clock)
+    frames = [driver.read(1.0) for _ in range(25)]
+    index = [f.frame_index for f in frames if f is not None]
+    assert len(index) == 25
+    assert all(b > a for a, b in itertools.pairwise(index))
+    # ~30 fps in real time: 25 frames take ~0.8 s of the injected clock.
+    assert 0.6e9 < clock.monotonic_ns() < 1.0e9
+    driver.close()
+    assert driver.finished
