@@ -88,6 +88,16 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
 
+    sub.add_parser("devices", help="list the Kinect v1 devices on the USB bus")
+    tilt = sub.add_parser("tilt", help="tilt a Kinect model 1414 (degrees, -31 to 31)")
+    tilt.add_argument("degrees", type=float)
+    tilt.add_argument("--index", type=int, default=0, help="which 1414 motor (default 0)")
+    led = sub.add_parser("led", help="set a Kinect model 1414's LED")
+    led.add_argument(
+        "mode", choices=["off", "green", "red", "yellow", "blink_green", "blink_red_yellow"]
+    )
+    led.add_argument("--index", type=int, default=0, help="which 1414 motor (default 0)")
+
     info = sub.add_parser("info", help="channels, durations, rates and drops of a recording")
     info.add_argument("recording", type=Path)
 
@@ -245,6 +255,30 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo(args.config, args.seconds, args.motion, args.mode, args.seed, sys.stdout)
 
 
+def _devices(args: argparse.Namespace) -> int:
+    from kinectd.drivers.usb import format_devices, list_kinects
+
+    devices = list_kinects()
+    sys.stdout.write(format_devices(devices))
+    return 0 if devices else 1
+
+
+def _motor(args: argparse.Namespace) -> int:
+    from kinectd.drivers.usb import Led, Motor, UsbKinectError
+
+    try:
+        motor = Motor.open(index=args.index)
+        if args.command == "tilt":
+            sent = motor.set_tilt_deg(args.degrees)
+            sys.stdout.write(f"tilt set to {sent:.1f} deg\n")
+        else:
+            motor.set_led(Led[args.mode.upper()])
+    except UsbKinectError as exc:
+        log.error("%s", exc)
+        return 1
+    return 0
+
+
 def _info(args: argparse.Namespace) -> int:
     from kinectd.offline.info import format_info, recording_info
 
@@ -260,6 +294,9 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "evaluate": _evaluate,
     "tune": _tune,
     "info": _info,
+    "devices": _devices,
+    "tilt": _motor,
+    "led": _motor,
 }
 
 
