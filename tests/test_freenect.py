@@ -1,0 +1,104 @@
+"""The freenect driver through Debian's fakenect: real libfreenect API, real ctypes, dumps the
+test writes in fakenect's format. Fakenect exits or aborts on bad input, so the driver runs
+in a child process, as a capture supervisor would run it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinectd.drivers.base import DriverError
+from kinectd.drivers.freenect import RAW_NO_READING, fakenect_library, raw11_to_mm
+
+try:
+    FAKENECT = fakenect_library()
+except DriverError:
+    FAKENECT = ""
+
+needs_fakenect = pytest.mark.skipif(not FAKENECT, reason="Debian's libfreenect0.5 not installed")
+
+CHILD = """
+import json, os, sys
+import numpy as np
+from pathlib import Path
+os.environ["FAKENECT_PATH"] = sys.argv[1]  # the child's top layer, as the capture process
+from kinectd.drivers.freenect import FreenectDriver, fakenect_library
+driver = FreenectDriver(library=fakenect_library())
+out, stamps = [], []
+for _ in range(200):
+    frame = driver.read(timeout_s=1.0)
+    if frame is not None:
+        out.append((driver.raw_depth, frame.rgb, frame.depth_mm))
+        stamps.append(frame.device_ts_us)
+    elif driver.finished:
+        break
+driver.close()
+np.savez(sys.argv[2], raw=np.stack([o[0] for o in out]), rgb=np.stack([o[1] for o in out]),
+         mm=np.stack([o[2] for o in out]))
+sys.stderr.write(json.dumps({"stamps": stamps, "finished": driver.finished}) + "\\n")
+"""
+
+
+def write_dump(folder: Path, raws: np.ndarray, rgbs: np.ndarray, stamps: list[int]) -> None:
+    """A fakenect dump: INDEX.txt, d-<time>-<ts>.pgm (LE uint16) and r-<time>-<ts>.ppm."""
+    folder.mkdir(parents=True, exist_ok=True)
+    names = []
+    for i, (raw, rgb, ts) in enumerate(zip(raws, rgbs, stamps, strict=True)):
+        t = 0.01 * i
+        d, r = f"d-{t:f}-{ts}.pgm", f"r-{t + 0.001:f}-{ts}.ppm"
+        (folder / d).write_bytes(b"P5 640 480 65535\n" + raw.astype("<u2").tobytes())
+        (folder / r).write_bytes(b"P6 640 480 255\n" + rgb.tobytes())
+        names += [d, r]
+    (folder / "INDEX.txt").write_text("\n".join(names) + "\n")
+
+
+def test_raw11_to_mm_follows_libfreenects_fit() -> None:
+    raw = np.array([[0, 500, 800, 1000, RAW_NO_READING]], dtype=np.uint16)
+    mm = raw11_to_mm(raw)
+    assert mm[0, -1] == 0
+    assert mm[0, 2] == round(1000 / (800 * -0.0030711016 + 3.3309495161))
+    assert np.all(np.diff(mm[0, :4].astype(int)) > 0)  # larger raw, farther
+
+
+@needs_fakenect
+def test_fakenect_frames_and_timestamps_come_back_bit_exact(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    n = 4
+    raws = rng.integers(0, 2048, (n, 480, 640)).astype(np.uint16)
+    rgbs = rng.integers(0, 256, (n, 480, 640, 3)).astype(np.uint8)
+    stamps = [(4_294_967_000 + i * 1_000_000) % 2**32 for i in range(n)]  # wraps after #0
+    write_dump(tmp_path / "dump", raws, rgbs, stamps)
+    out = tmp_path / "out.npz"
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD, str(tmp_path / "dump"), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stderr.strip().splitlines()[-1])
+    got = np.load(out)
+    assert report["stamps"] == stamps
+    assert report["finished"]  # end of recording ended the stream cleanly
+    np.testing.assert_array_equal(got["raw"], raws)
+    np.testing.assert_array_equal(got["rgb"], rgbs)
+    np.testing.assert_array_equal(got["mm"], raw11_to_mm(raws))
+
+
+@needs_fakenect
+def test_a_fakenect_abort_stays_in_the_child_process(tmp_path: Path) -> None:
+    # No dump folder: fakenect exits the process; the parent (the supervisor) carries on.
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD, str(tmp_path / "missing"), str(tmp_path / "o.npz")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode != 0
