@@ -1,0 +1,1 @@
+"""Long-running loops that wire drivers, the core and the transport (capture, fusion)."""

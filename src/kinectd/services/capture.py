@@ -1,0 +1,198 @@
+"""The capture process of one sensor: driver -> stamped ``frame.<sensor>`` messages on the bus.
+
+It reads the driver, checks each frame (a wrong size or dtype is dropped and counted), stamps
+it with the host's monotonic and wall clocks, attaches the calibration from the config and
+publishes it. When the sensor goes away (``DriverError``) it reports it, closes the driver and
+opens it again after a backoff that doubles up to a ceiling; it never busy-loops (every read
+has a timeout). Status (fps, frames, drops, errors, the device-to-host clock offset) goes out
+as ``status.capture.<sensor>`` every ``status_period_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from kinectd.clock import Clock
+from kinectd.drivers.base import Driver, DriverError, DriverFrame
+from kinectd.fusion.types import SensorCalibration
+from kinectd.protocol.codec import encode
+from kinectd.protocol.messages import FrameMessage, encode_frame
+from kinectd.skeleton.topology import KINECT_V1
+from kinectd.sync.offsets import ClockOffsetEstimator
+from kinectd.transport import Publisher
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CaptureParams:
+    read_timeout_s: float = 0.1
+    backoff_initial_s: float = 0.5
+    backoff_max_s: float = 10.0
+    status_period_s: float = 1.0
+
+
+@dataclass
+class CaptureStats:
+    frames: int = 0
+    corrupted: int = 0
+    driver_errors: int = 0
+    reconnects: int = 0
+    last_error: str = ""
+    clock_offset_ns: int | None = None
+    fps: float = 0.0
+
+
+def check_frame(frame: DriverFrame, calibration: SensorCalibration) -> str | None:
+    """None if the frame is well formed for this sensor, else what is wrong."""
+    depth_shape = (calibration.depth.height_px, calibration.depth.width_px)
+    if frame.depth_mm is not None and (
+        frame.depth_mm.shape != depth_shape or frame.depth_mm.dtype != np.uint16
+    ):
+        return f"depth {frame.depth_mm.dtype} {frame.depth_mm.shape}, expected uint16 {depth_shape}"
+    rgb_shape = (calibration.rgb.height_px, calibration.rgb.width_px, 3)
+    if frame.rgb is not None and (frame.rgb.shape != rgb_shape or frame.rgb.dtype != np.uint8):
+        return f"rgb {frame.rgb.dtype} {frame.rgb.shape}, expected uint8 {rgb_shape}"
+    j = KINECT_V1.num_joints
+    if frame.joints_m is not None and frame.joints_m.shape != (j, 3):
+        return f"joints {frame.joints_m.shape}, expected ({j}, 3)"
+    if frame.states is not None and frame.states.shape != (j,):
+        return f"states {frame.states.shape}, expected ({j},)"
+    return None
+
+
+class CaptureService:
+    """Runs one sensor until ``should_stop()`` or the driver's stream ends."""
+
+    def __init__(
+        self,
+        sensor: str,
+        calibration: SensorCalibration,
+        open_driver: Callable[[], Driver],
+        publisher: Publisher,
+        clock: Clock,
+        params: CaptureParams = CaptureParams(),
+    ) -> None:
+        self.sensor = sensor
+        self.calibration = calibration
+        self._open_driver = open_driver
+        self._publisher = publisher
+        self._clock = clock
+        self._params = params
+        self._offsets = ClockOffsetEstimator()
+        self._seq = 0
+        self._next_status_ns = 0
+        self._recent_ns: deque[int] = deque()  # host stamps of the last second's frames
+        self.stats = CaptureStats()
+
+    def run(self, should_stop: Callable[[], bool]) -> None:
+        backoff_s = self._params.backoff_initial_s
+        while not should_stop():
+            driver = self._connect()
+            if driver is None:
+                self._clock.sleep(backoff_s)
+                backoff_s = min(2 * backoff_s, self._params.backoff_max_s)
+                continue
+            backoff_s = self._params.backoff_initial_s
+            try:
+                if self._pump(driver, should_stop):
+                    return  # the stream ended (a recording played once)
+            except DriverError as exc:
+                self._failed(exc)
+            finally:
+                driver.close()
+            self.stats.reconnects += 1
+
+    def _connect(self) -> Driver | None:
+        try:
+            driver = self._open_driver()
+        except DriverError as exc:
+            self._failed(exc)
+            return None
+        if not driver.capabilities.skeleton:
+            log.warning(
+                "%s: this driver gives no skeleton; its depth still serves the other sensors",
+                self.sensor,
+            )
+        return driver
+
+    def _failed(self, exc: DriverError) -> None:
+        self.stats.driver_errors += 1
+        self.stats.last_error = str(exc)
+        log.error("%s: %s (retrying)", self.sensor, exc)
+        self._publish_status()
+
+    def _pump(self, driver: Driver, should_stop: Callable[[], bool]) -> bool:
+        """Publish frames until stopped (False) or the stream ends (True)."""
+        while not should_stop():
+            frame = driver.read(self._params.read_timeout_s)
+            if frame is None:
+                if driver.finished:
+                    return True
+            else:
+                self._handle(frame)
+            if self._clock.monotonic_ns() >= self._next_status_ns:
+                self._publish_status()
+        return False
+
+    def _handle(self, frame: DriverFrame) -> None:
+        problem = check_frame(frame, self.calibration)
+        if problem is not None:
+            self.stats.corrupted += 1
+            log.warning("%s: dropped a corrupted frame: %s", self.sensor, problem)
+            return
+        host_ns = self._clock.monotonic_ns()
+        self.stats.clock_offset_ns = self._offsets.update(frame.device_ts_us, host_ns)
+        j = KINECT_V1.num_joints
+        message = FrameMessage(
+            sensor=self.sensor,
+            seq=self._seq,
+            frame_index=frame.frame_index,
+            device_ts_us=frame.device_ts_us,
+            host_ts_ns=host_ns,
+            wall_ts_ns=self._clock.wall_ns(),
+            joints_m=frame.joints_m
+            if frame.joints_m is not None
+            else np.full((j, 3), np.nan, dtype=np.float32),
+            states=frame.states if frame.states is not None else np.zeros(j, dtype=np.uint8),
+            calibration=self.calibration,
+            skeleton_valid=frame.skeleton_valid and frame.joints_m is not None,
+            depth_mm=frame.depth_mm,
+            rgb=frame.rgb,
+            player_index=frame.player_index,
+        )
+        self._publisher.send(encode_frame(message))
+        self._seq += 1
+        self.stats.frames += 1
+        self._count_fps(host_ns)
+
+    def _count_fps(self, host_ns: int) -> None:
+        recent = self._recent_ns
+        recent.append(host_ns)
+        while host_ns - recent[0] > 1_000_000_000:
+            recent.popleft()
+        self.stats.fps = float(len(recent) - 1)
+
+    def _publish_status(self) -> None:
+        s = self.stats
+        header = {
+            "kind": "status",
+            "component": f"capture.{self.sensor}",
+            "host_ts_ns": self._clock.monotonic_ns(),
+            "fps": s.fps,
+            "frames": s.frames,
+            "corrupted": s.corrupted,
+            "driver_errors": s.driver_errors,
+            "reconnects": s.reconnects,
+            "last_error": s.last_error,
+            "clock_offset_ns": s.clock_offset_ns,
+        }
+        self._publisher.send(encode(f"status.capture.{self.sensor}", header))
+        self._next_status_ns = self._clock.monotonic_ns() + round(
+            self._params.status_period_s * 1e9
+        )

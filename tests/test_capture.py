@@ -1,0 +1,159 @@
+"""The capture process: driver -> frame.<sensor> on real ZeroMQ sockets (ipc under tmp)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinectd.clock import ManualClock
+from kinectd.config import Config
+from kinectd.drivers.base import Capabilities, Driver, DriverError, DriverFrame, Pacing
+from kinectd.drivers.replay import ReplayDriver
+from kinectd.offline.simulate import SimulateRequest, run_simulate
+from kinectd.protocol.codec import decode
+from kinectd.protocol.messages import frame_from_envelope
+from kinectd.recording.mcap_file import read_recording
+from kinectd.services.capture import CaptureService
+from kinectd.sim.rig import ring_rig
+from kinectd.sync.offsets import ClockOffsetEstimator
+from kinectd.transport import Transport
+
+CAL = ring_rig(1)[0]
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("capture") / "r.mcap"
+    run_simulate(
+        SimulateRequest("builtin:punches", out, seconds=1.0, sensors=1, seed=2, with_rgb=False),
+        Config(),
+    )
+    return out
+
+
+@pytest.fixture
+def transport() -> Iterator[Transport]:
+    t = Transport()
+    yield t
+    t.close()
+
+
+def _recorded_depths(path: Path) -> list[np.ndarray]:
+    out = []
+    for rec in read_recording(path, topics=["frame.k0"]):
+        depth = frame_from_envelope(decode(rec.parts)).depth_mm
+        assert depth is not None
+        out.append(depth)
+    return out
+
+
+def test_capture_publishes_every_frame_bit_exact_over_zeromq(
+    recording: Path, transport: Transport, tmp_path: Path
+) -> None:
+    endpoint = f"ipc://{tmp_path}/k0.ipc"
+    pub = transport.publisher(endpoint)
+    sub = transport.subscriber([endpoint], topics=["frame.", "status."])
+    time.sleep(0.2)  # let the subscription reach the publisher (ZeroMQ's slow joiner)
+    clock = ManualClock()
+    service = CaptureService(
+        "k0", CAL, lambda: ReplayDriver(recording, "k0", pacing=Pacing.FAST), pub, clock
+    )
+    service.run(should_stop=lambda: False)  # returns when the recording ends
+    frames, statuses = [], 0
+    while (parts := sub.recv(timeout_s=0.5)) is not None:
+        if parts[0].startswith(b"status."):
+            statuses += 1
+            continue
+        frames.append(frame_from_envelope(decode(parts)))
+    expected = _recorded_depths(recording)
+    assert [f.seq for f in frames] == list(range(len(expected)))
+    for got, depth in zip(frames, expected, strict=True):
+        np.testing.assert_array_equal(got.depth_mm, depth)
+        np.testing.assert_array_equal(got.calibration.world_from_sensor, CAL.world_from_sensor)
+    assert statuses >= 1
+    assert service.stats.frames == len(expected)
+    assert service.stats.clock_offset_ns is not None
+
+
+class _Flaky:
+    """Wraps a driver: fails after ``fail_after`` frames once, or hands over a bad frame."""
+
+    def __init__(self, inner: Driver, fail_after: int | None = None, bad_at: int | None = None):
+        self.inner, self.fail_after, self.bad_at, self.count = inner, fail_after, bad_at, 0
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return self.inner.capabilities
+
+    @property
+    def finished(self) -> bool:
+        return self.inner.finished
+
+    def read(self, timeout_s: float) -> DriverFrame | None:
+        frame = self.inner.read(timeout_s)
+        if frame is None:
+            return None
+        self.count += 1
+        if self.fail_after is not None and self.count > self.fail_after:
+            raise DriverError("USB transfer failed (device unplugged)")
+        if self.bad_at == self.count and frame.depth_mm is not None:
+            return dataclasses.replace(frame, depth_mm=frame.depth_mm[:100])
+        return frame
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_capture_retries_with_doubling_backoff_and_resumes(
+    recording: Path, transport: Transport, tmp_path: Path
+) -> None:
+    attempts = []
+
+    def open_driver() -> Driver:
+        attempts.append(1)
+        if len(attempts) <= 3:
+            raise DriverError("no Kinect #0 on the bus")
+        if len(attempts) == 4:  # plugged in, then pulled out after 5 frames
+            return _Flaky(ReplayDriver(recording, "k0", pacing=Pacing.FAST), fail_after=5)
+        return ReplayDriver(recording, "k0", pacing=Pacing.FAST)
+
+    clock = ManualClock()
+    pub = transport.publisher(f"ipc://{tmp_path}/k0.ipc")
+    service = CaptureService("k0", CAL, open_driver, pub, clock)
+    service.run(should_stop=lambda: False)
+    assert clock.slept_s[:3] == [0.5, 1.0, 2.0]  # doubling, never a busy loop
+    assert service.stats.driver_errors == 4
+    assert service.stats.reconnects == 1
+    assert service.stats.last_error == "USB transfer failed (device unplugged)"
+    assert service.stats.frames == 5 + len(_recorded_depths(recording))
+
+
+def test_capture_drops_and_counts_a_corrupted_frame(
+    recording: Path, transport: Transport, tmp_path: Path
+) -> None:
+    pub = transport.publisher(f"ipc://{tmp_path}/k0.ipc")
+    driver = _Flaky(ReplayDriver(recording, "k0", pacing=Pacing.FAST), bad_at=3)
+    service = CaptureService("k0", CAL, lambda: driver, pub, ManualClock())
+    service.run(should_stop=lambda: False)
+    assert service.stats.corrupted == 1
+    assert service.stats.frames == len(_recorded_depths(recording)) - 1
+
+
+def test_clock_offset_is_a_robust_running_median_across_the_wrap() -> None:
+    est = ClockOffsetEstimator(window=9)
+    offset_ns = 5_000_000_000
+    device_us = 2**32 - 100_000  # wraps after the first few frames
+    values = []
+    for i in range(20):
+        d = (device_us + i * 33_333) % 2**32
+        host = offset_ns + (device_us + i * 33_333) * 1000 + (80_000_000 if i == 12 else 20_000)
+        values.append(est.update(d, host))
+    assert values[-1] == offset_ns + 20_000  # the 80 ms stall does not move the median
+    # A device clock that jumps back (a restarted camera) starts a fresh estimate.
+    est.update(1000, 10**12)
+    assert est.samples == 1
