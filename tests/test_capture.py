@@ -157,3 +157,43 @@ def test_clock_offset_is_a_robust_running_median_across_the_wrap() -> None:
     # A device clock that jumps back (a restarted camera) starts a fresh estimate.
     est.update(1000, 10**12)
     assert est.samples == 1
+
+
+def test_capture_process_publishes_the_sim_sensor_and_stops_on_sigterm(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    endpoint = f"ipc://{tmp_path}/k1.ipc"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kinectd", "capture", "--sensor", "k1", "--endpoint", endpoint],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    transport = Transport()
+    try:
+        sub = transport.subscriber([endpoint], topics=["frame.k1"])
+        frames = []
+        deadline = time.monotonic() + 60.0
+        while len(frames) < 5 and time.monotonic() < deadline:
+            parts = sub.recv(timeout_s=1.0)
+            if parts is not None:
+                frames.append(frame_from_envelope(decode(parts)))
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=20)
+    finally:
+        transport.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert len(frames) == 5, stderr
+    assert all(f.sensor == "k1" and f.depth_mm is not None for f in frames)
+    assert [f.seq for f in frames] == sorted(f.seq for f in frames)
+    assert proc.returncode == 0, stderr
+
+
+def test_capture_names_an_unknown_sensor(caplog: pytest.LogCaptureFixture) -> None:
+    from kinectd.cli import main
+
+    assert main(["capture", "--sensor", "nope"]) == 2
+    assert "'nope'" in caplog.text
+    assert "k0, k1, k2, k3" in caplog.text

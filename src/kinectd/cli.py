@@ -88,6 +88,16 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
 
+    cap = sub.add_parser("capture", help="run one sensor's capture process (publishes frames)")
+    cap.add_argument("--sensor", required=True, help="the sensor's name in the config")
+    cap.add_argument(
+        "--endpoint", default=None, help="ZeroMQ endpoint to bind (default tcp://127.0.0.1:5560+i)"
+    )
+    cap.add_argument("--recording", type=Path, default=None, help="for the replay driver")
+    cap.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
+    cap.add_argument("--once", action="store_true", help="replay/sim without looping")
+    _add_config(cap)
+
     sub.add_parser("devices", help="list the Kinect v1 devices on the USB bus")
     tilt = sub.add_parser("tilt", help="tilt a Kinect model 1414 (degrees, -31 to 31)")
     tilt.add_argument("degrees", type=float)
@@ -255,6 +265,48 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo(args.config, args.seconds, args.motion, args.mode, args.seed, sys.stdout)
 
 
+def _capture(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from kinectd.clock import SystemClock
+    from kinectd.drivers.base import DriverError
+    from kinectd.services.capture import CaptureService
+    from kinectd.services.drivers import driver_factory
+    from kinectd.transport import Transport
+
+    cfg = _config(args.config)
+    names = [s.name for s in cfg.sensors]
+    if args.sensor not in names:
+        log.error("sensor %r: not in the config (its sensors: %s)", args.sensor, ", ".join(names))
+        return 2
+    index = names.index(args.sensor)
+    sensor = cfg.sensors[index]
+    endpoint = args.endpoint or f"tcp://127.0.0.1:{5560 + index}"
+    stop = threading.Event()
+    # Signals only set a flag; the loop notices within one read timeout.
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        open_driver = driver_factory(
+            sensor, index, recording=args.recording, fast=args.fast, loop=not args.once
+        )
+    except DriverError as exc:
+        log.error("%s", exc)
+        return 2
+    transport = Transport()
+    try:
+        publisher = transport.publisher(endpoint)
+        log.info("%s: publishing frame.%s on %s", sensor.driver.value, sensor.name, endpoint)
+        service = CaptureService(
+            sensor.name, sensor.calibration(), open_driver, publisher, SystemClock()
+        )
+        service.run(should_stop=stop.is_set)
+    finally:
+        transport.close()
+    return 0
+
+
 def _devices(args: argparse.Namespace) -> int:
     from kinectd.drivers.usb import format_devices, list_kinects
 
@@ -295,6 +347,7 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "tune": _tune,
     "info": _info,
     "devices": _devices,
+    "capture": _capture,
     "tilt": _motor,
     "led": _motor,
 }
