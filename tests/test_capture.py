@@ -197,3 +197,46 @@ def test_capture_names_an_unknown_sensor(caplog: pytest.LogCaptureFixture) -> No
     assert main(["capture", "--sensor", "nope"]) == 2
     assert "'nope'" in caplog.text
     assert "k0, k1, k2, k3" in caplog.text
+
+
+def test_record_writes_what_a_running_capture_publishes(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    endpoint = f"ipc://{tmp_path}/k0.ipc"
+    out = tmp_path / "session.mcap"
+    capture = subprocess.Popen(
+        [sys.executable, "-m", "kinectd", "capture", "--sensor", "k0", "--endpoint", endpoint],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        record = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "kinectd",
+                "record",
+                "--out",
+                str(out),
+                "--endpoint",
+                endpoint,
+                "--seconds",
+                "3",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+    finally:
+        capture.terminate()
+        capture.communicate(timeout=20)
+    assert record.returncode == 0, record.stderr
+    frames = [
+        frame_from_envelope(decode(r.parts)) for r in read_recording(out, topics=["frame.k0"])
+    ]
+    assert len(frames) >= 10  # ~30 fps once the capture is up
+    seqs = [f.seq for f in frames]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # none lost on the way
+    assert any(r.topic.startswith("status.capture.k0") for r in read_recording(out))

@@ -44,6 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check-config", help="load and validate a config file")
     check.add_argument("path", type=Path, nargs="?", default=None)
     _add_offline(sub)
+    _add_pipeline(sub)
     return p
 
 
@@ -51,6 +52,42 @@ def _add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config", type=Path, default=None, help="config.toml (default: built-in defaults)"
     )
+
+
+def _add_pipeline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    cap = sub.add_parser("capture", help="run one sensor's capture process (publishes frames)")
+    cap.add_argument("--sensor", required=True, help="the sensor's name in the config")
+    cap.add_argument(
+        "--endpoint", default=None, help="ZeroMQ endpoint to bind (default tcp://127.0.0.1:5560+i)"
+    )
+    cap.add_argument("--recording", type=Path, default=None, help="for the replay driver")
+    cap.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
+    cap.add_argument("--once", action="store_true", help="replay/sim without looping")
+    _add_config(cap)
+
+    rec = sub.add_parser("record", help="record a running pipeline's messages to MCAP")
+    rec.add_argument("--out", type=Path, required=True)
+    rec.add_argument(
+        "--endpoint",
+        action="append",
+        default=None,
+        help="endpoint(s) to subscribe to (default: every configured sensor's capture endpoint)",
+    )
+    rec.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    _add_config(rec)
+
+    sub.add_parser("devices", help="list the Kinect v1 devices on the USB bus")
+    tilt = sub.add_parser("tilt", help="tilt a Kinect model 1414 (degrees, -31 to 31)")
+    tilt.add_argument("degrees", type=float)
+    tilt.add_argument("--index", type=int, default=0, help="which 1414 motor (default 0)")
+    led = sub.add_parser("led", help="set a Kinect model 1414's LED")
+    led.add_argument(
+        "mode", choices=["off", "green", "red", "yellow", "blink_green", "blink_red_yellow"]
+    )
+    led.add_argument("--index", type=int, default=0, help="which 1414 motor (default 0)")
+
+    info = sub.add_parser("info", help="channels, durations, rates and drops of a recording")
+    info.add_argument("recording", type=Path)
 
 
 def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -87,29 +124,6 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ev.add_argument("fused", type=Path)
     ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
-
-    cap = sub.add_parser("capture", help="run one sensor's capture process (publishes frames)")
-    cap.add_argument("--sensor", required=True, help="the sensor's name in the config")
-    cap.add_argument(
-        "--endpoint", default=None, help="ZeroMQ endpoint to bind (default tcp://127.0.0.1:5560+i)"
-    )
-    cap.add_argument("--recording", type=Path, default=None, help="for the replay driver")
-    cap.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
-    cap.add_argument("--once", action="store_true", help="replay/sim without looping")
-    _add_config(cap)
-
-    sub.add_parser("devices", help="list the Kinect v1 devices on the USB bus")
-    tilt = sub.add_parser("tilt", help="tilt a Kinect model 1414 (degrees, -31 to 31)")
-    tilt.add_argument("degrees", type=float)
-    tilt.add_argument("--index", type=int, default=0, help="which 1414 motor (default 0)")
-    led = sub.add_parser("led", help="set a Kinect model 1414's LED")
-    led.add_argument(
-        "mode", choices=["off", "green", "red", "yellow", "blink_green", "blink_red_yellow"]
-    )
-    led.add_argument("--index", type=int, default=0, help="which 1414 motor (default 0)")
-
-    info = sub.add_parser("info", help="channels, durations, rates and drops of a recording")
-    info.add_argument("recording", type=Path)
 
     tune = sub.add_parser("tune", help="grid search of the fusion weights over recordings")
     tune.add_argument("recordings", type=Path, nargs="+")
@@ -307,6 +321,40 @@ def _capture(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    import time
+
+    from kinectd.clock import SystemClock
+    from kinectd.recording.mcap_file import RecordingWriter
+    from kinectd.services.record import Recorder
+    from kinectd.transport import Transport
+
+    cfg = _config(args.config)
+    endpoints = args.endpoint or [f"tcp://127.0.0.1:{5560 + i}" for i in range(len(cfg.sensors))]
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    deadline = None if args.seconds is None else time.monotonic() + args.seconds
+    transport = Transport()
+    try:
+        subscriber = transport.subscriber(endpoints)
+        with RecordingWriter(
+            args.out, metadata={"generator": f"kinectd {__version__} record"}
+        ) as w:
+            recorder = Recorder(subscriber, w, SystemClock())
+            recorder.run(
+                lambda: stop.is_set() or (deadline is not None and time.monotonic() > deadline)
+            )
+    finally:
+        transport.close()
+    sys.stdout.write(
+        f"{args.out}: {recorder.stats.messages} messages, {recorder.stats.dropped} dropped\n"
+    )
+    return 0
+
+
 def _devices(args: argparse.Namespace) -> int:
     from kinectd.drivers.usb import format_devices, list_kinects
 
@@ -348,6 +396,7 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "info": _info,
     "devices": _devices,
     "capture": _capture,
+    "record": _record,
     "tilt": _motor,
     "led": _motor,
 }
