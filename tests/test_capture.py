@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -240,3 +241,77 @@ def test_record_writes_what_a_running_capture_publishes(tmp_path: Path) -> None:
     seqs = [f.seq for f in frames]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # none lost on the way
     assert any(r.topic.startswith("status.capture.k0") for r in read_recording(out))
+
+
+def _notify_socket(tmp_path: Path) -> tuple[socket.socket, str]:
+    path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(0.2)
+    return sock, path
+
+
+def _received(sock: socket.socket) -> list[str]:
+    out = []
+    while True:
+        try:
+            out.append(sock.recv(4096).decode())
+        except TimeoutError:
+            return out
+
+
+def test_capture_notifies_systemd_ready_watchdog_and_status(
+    recording: Path, transport: Transport, tmp_path: Path
+) -> None:
+    from kinectd.services.capture import CaptureParams
+    from kinectd.systemd import Notifier
+
+    sock, path = _notify_socket(tmp_path)
+    pub = transport.publisher(f"ipc://{tmp_path}/k0.ipc")
+    clock = ManualClock()
+    service = CaptureService(
+        "k0",
+        CAL,
+        lambda: ReplayDriver(recording, "k0", clock=clock),
+        pub,
+        clock,
+        CaptureParams(watchdog_interval_s=0.2),
+        Notifier(path),
+    )
+    service.run(should_stop=lambda: False)
+    messages = _received(sock)
+    assert messages[0].startswith("READY=1")
+    watchdogs = sum(m == "WATCHDOG=1" for m in messages)
+    # ~1 s of frames at 30 fps, fed every 0.2 s.
+    assert 4 <= watchdogs <= 6
+    assert any(m.startswith("STATUS=k0: ") and "fps" in m for m in messages)
+
+
+def test_watchdog_is_not_fed_while_no_frames_flow(transport: Transport, tmp_path: Path) -> None:
+    from kinectd.services.capture import CaptureParams
+    from kinectd.systemd import Notifier
+
+    sock, path = _notify_socket(tmp_path)
+    pub = transport.publisher(f"ipc://{tmp_path}/k0.ipc")
+    clock = ManualClock()
+    tries = []
+
+    def absent() -> Driver:
+        tries.append(1)
+        raise DriverError("no Kinect #0 on the bus")
+
+    service = CaptureService(
+        "k0", CAL, absent, pub, clock, CaptureParams(watchdog_interval_s=0.2), Notifier(path)
+    )
+    service.run(should_stop=lambda: len(tries) >= 4)
+    messages = _received(sock)
+    assert not any(m.startswith(("READY", "WATCHDOG")) for m in messages)
+    assert any("no Kinect #0 on the bus" in m for m in messages)
+
+
+def test_watchdog_interval_is_half_of_systemds() -> None:
+    from kinectd.systemd import watchdog_interval_s
+
+    assert watchdog_interval_s("4000000") == 2.0
+    assert watchdog_interval_s(None) is None
+    assert watchdog_interval_s("soon") is None

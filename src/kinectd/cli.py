@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -279,14 +281,22 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo(args.config, args.seconds, args.motion, args.mode, args.seed, sys.stdout)
 
 
+def _stop_on_signals() -> threading.Event:
+    """SIGTERM / SIGINT only set this flag; the service loops notice it within a timeout."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    return stop
+
+
 def _capture(args: argparse.Namespace) -> int:
-    import signal
-    import threading
+    import os
 
     from kinectd.clock import SystemClock
     from kinectd.drivers.base import DriverError
-    from kinectd.services.capture import CaptureService
+    from kinectd.services.capture import CaptureParams, CaptureService
     from kinectd.services.drivers import driver_factory
+    from kinectd.systemd import Notifier, watchdog_interval_s
     from kinectd.transport import Transport
 
     cfg = _config(args.config)
@@ -297,10 +307,7 @@ def _capture(args: argparse.Namespace) -> int:
     index = names.index(args.sensor)
     sensor = cfg.sensors[index]
     endpoint = args.endpoint or f"tcp://127.0.0.1:{5560 + index}"
-    stop = threading.Event()
-    # Signals only set a flag; the loop notices within one read timeout.
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = _stop_on_signals()
     try:
         open_driver = driver_factory(
             sensor, index, recording=args.recording, fast=args.fast, loop=not args.once
@@ -312,18 +319,28 @@ def _capture(args: argparse.Namespace) -> int:
     try:
         publisher = transport.publisher(endpoint)
         log.info("%s: publishing frame.%s on %s", sensor.driver.value, sensor.name, endpoint)
+        params = CaptureParams(
+            watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC"))
+        )
+        notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
         service = CaptureService(
-            sensor.name, sensor.calibration(), open_driver, publisher, SystemClock()
+            sensor.name,
+            sensor.calibration(),
+            open_driver,
+            publisher,
+            SystemClock(),
+            params,
+            notifier,
         )
         service.run(should_stop=stop.is_set)
+        notifier.notify(stopping=1)
+        notifier.close()
     finally:
         transport.close()
     return 0
 
 
 def _record(args: argparse.Namespace) -> int:
-    import signal
-    import threading
     import time
 
     from kinectd.clock import SystemClock
@@ -333,9 +350,7 @@ def _record(args: argparse.Namespace) -> int:
 
     cfg = _config(args.config)
     endpoints = args.endpoint or [f"tcp://127.0.0.1:{5560 + i}" for i in range(len(cfg.sensors))]
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = _stop_on_signals()
     deadline = None if args.seconds is None else time.monotonic() + args.seconds
     transport = Transport()
     try:

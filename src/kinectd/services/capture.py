@@ -24,6 +24,7 @@ from kinectd.protocol.codec import encode
 from kinectd.protocol.messages import FrameMessage, encode_frame
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.offsets import ClockOffsetEstimator
+from kinectd.systemd import Notifier
 from kinectd.transport import Publisher
 
 log = logging.getLogger(__name__)
@@ -35,6 +36,8 @@ class CaptureParams:
     backoff_initial_s: float = 0.5
     backoff_max_s: float = 10.0
     status_period_s: float = 1.0
+    # Feed systemd's watchdog this often, and only while frames flow (None: no watchdog).
+    watchdog_interval_s: float | None = None
 
 
 @dataclass
@@ -77,6 +80,7 @@ class CaptureService:
         publisher: Publisher,
         clock: Clock,
         params: CaptureParams = CaptureParams(),
+        notifier: Notifier | None = None,
     ) -> None:
         self.sensor = sensor
         self.calibration = calibration
@@ -88,6 +92,9 @@ class CaptureService:
         self._seq = 0
         self._next_status_ns = 0
         self._recent_ns: deque[int] = deque()  # host stamps of the last second's frames
+        self._notifier = notifier or Notifier(None)
+        self._ready = False
+        self._next_watchdog_ns = 0
         self.stats = CaptureStats()
 
     def run(self, should_stop: Callable[[], bool]) -> None:
@@ -170,6 +177,17 @@ class CaptureService:
         self._seq += 1
         self.stats.frames += 1
         self._count_fps(host_ns)
+        self._frame_flowed(host_ns)
+
+    def _frame_flowed(self, host_ns: int) -> None:
+        """systemd: READY at the first frame; the watchdog only ever fed by frames."""
+        if not self._ready:
+            self._notifier.notify(ready=1, status=f"{self.sensor}: frames flowing")
+            self._ready = True
+        interval = self._params.watchdog_interval_s
+        if interval is not None and host_ns >= self._next_watchdog_ns:
+            self._notifier.notify(watchdog=1)
+            self._next_watchdog_ns = host_ns + round(interval * 1e9)
 
     def _count_fps(self, host_ns: int) -> None:
         recent = self._recent_ns
@@ -193,6 +211,11 @@ class CaptureService:
             "clock_offset_ns": s.clock_offset_ns,
         }
         self._publisher.send(encode(f"status.capture.{self.sensor}", header))
+        problem = f", last error: {s.last_error}" if s.last_error else ""
+        self._notifier.notify(
+            status=f"{self.sensor}: {s.fps:.0f} fps, {s.frames} frames, "
+            f"{s.corrupted} corrupted, {s.driver_errors} driver errors{problem}"
+        )
         self._next_status_ns = self._clock.monotonic_ns() + round(
             self._params.status_period_s * 1e9
         )
