@@ -293,6 +293,7 @@ def _capture(args: argparse.Namespace) -> int:
     import os
 
     from kinectd.clock import SystemClock
+    from kinectd.config import SensorDriver
     from kinectd.drivers.base import DriverError
     from kinectd.services.capture import CaptureParams, CaptureService
     from kinectd.services.drivers import driver_factory
@@ -337,6 +338,11 @@ def _capture(args: argparse.Namespace) -> int:
         notifier.close()
     finally:
         transport.close()
+    if sensor.driver is SensorDriver.OPENNI2:
+        # OpenNI2 2.2 segfaults in its own exit-time teardown (kinectd.drivers.openni2).
+        logging.shutdown()
+        sys.stdout.flush()
+        os._exit(0)
     return 0
 
 

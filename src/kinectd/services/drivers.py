@@ -36,7 +36,10 @@ def driver_factory(
         return lambda: ReplayDriver(recording, sensor.name, pacing=pacing, loop=loop)
     if sensor.driver is SensorDriver.FREENECT:
         return lambda: FreenectDriver(index)
-    raise DriverError(
-        f"sensor {sensor.name!r}: driver {sensor.driver.value!r} is not built yet "
-        "(sim, replay and freenect are)"
-    )
+    if sensor.driver is SensorDriver.OPENNI2:
+        # Imported here: the openni bindings load only for sensors that use them.
+        from kinectd.drivers.openni2 import OpenNI2Driver  # noqa: PLC0415
+
+        uri = sensor.serial.encode() or None
+        return lambda: OpenNI2Driver(uri)
+    raise DriverError(f"sensor {sensor.name!r}: driver {sensor.driver.value!r} is not built yet")

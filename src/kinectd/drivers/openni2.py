@@ -1,0 +1,107 @@
+"""``openni2`` driver: depth and RGB from an OpenNI2 device (the only module that imports the
+``openni`` bindings).
+
+Debian ships OpenNI2 with the Dummy, OniFile, PS1080 and PSLink drivers (no Kinect v1 driver:
+a Kinect v1 needs libfreenect's ``libFreenectDriver`` built separately); the bindings load
+``libOpenNI2.so`` from ``library_dir``. Depth frames in 1 mm or 100 um units are converted to
+mm; the device's 64-bit microsecond timestamps are handed out as the protocol's uint32 device
+clock (wrapping). Skeletons need NiTE2, which is proprietary and in no package: without it the
+driver reports no skeleton.
+
+One device per process: OpenNI2 2.2 crashes on a failed open after another device was opened
+and closed in the same process, and (measured with the Dummy device, with or without
+``openni2.unload``) its exit-time teardown segfaults once any device was open. A capture
+process on this driver must therefore leave with ``os._exit`` after closing it; that is not
+wired into ``kinectd capture`` yet.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from openni import openni2
+
+from kinectd.drivers.base import Capabilities, DriverError, DriverFrame
+
+log = logging.getLogger(__name__)
+
+DEFAULT_LIBRARY_DIR = "/usr/lib/x86_64-linux-gnu"
+_WRAP = 1 << 32
+
+
+def _depth_mm(frame: Any) -> npt.NDArray[np.uint16]:
+    raw = np.frombuffer(frame.get_buffer_as_uint16(), dtype=np.uint16)
+    depth = raw.reshape(frame.height, frame.width).copy()
+    if frame.videoMode.pixelFormat == openni2.PIXEL_FORMAT_DEPTH_100_UM:
+        return (depth // 10).astype(np.uint16)
+    if frame.videoMode.pixelFormat != openni2.PIXEL_FORMAT_DEPTH_1_MM:
+        raise DriverError(f"OpenNI2 depth format {frame.videoMode.pixelFormat} is not in mm")
+    return depth
+
+
+def _rgb(frame: Any) -> npt.NDArray[np.uint8]:
+    if frame.videoMode.pixelFormat != openni2.PIXEL_FORMAT_RGB888:
+        raise DriverError(f"OpenNI2 colour format {frame.videoMode.pixelFormat} is not RGB888")
+    raw = np.frombuffer(frame.get_buffer_as_uint8(), dtype=np.uint8)
+    return raw.reshape(frame.height, frame.width, 3).copy()
+
+
+class OpenNI2Driver:
+    """One OpenNI2 device (``uri`` None: the first one; ``b"Dummy"``: the synthetic device).
+    Each depth frame is paired with the newest colour frame and stamped with its own time."""
+
+    def __init__(self, uri: bytes | None = None, library_dir: str = DEFAULT_LIBRARY_DIR) -> None:
+        try:
+            if not openni2.is_initialized():
+                openni2.initialize(library_dir)
+            self._device = openni2.Device(uri)
+        except (openni2.InitializationError, openni2.OpenNIError, OSError) as exc:
+            raise DriverError(f"OpenNI2 device {uri!r}: {exc}") from exc
+        self._depth = self._device.create_depth_stream()
+        self._color = self._device.create_color_stream()
+        self._depth.start()
+        self._color.start()
+        self._latest_rgb: npt.NDArray[np.uint8] | None = None
+        self._closed = False
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return Capabilities(depth=True, rgb=True, skeleton=False)
+
+    @property
+    def finished(self) -> bool:
+        return self._closed
+
+    def read(self, timeout_s: float) -> DriverFrame | None:
+        """The next depth frame (with the newest colour frame), None after ``timeout_s``."""
+        try:
+            for _ in range(4):  # a colour frame may come first
+                ready = openni2.wait_for_any_stream([self._depth, self._color], timeout=timeout_s)
+                if ready is None:
+                    return None
+                if ready is self._color:
+                    self._latest_rgb = _rgb(self._color.read_frame())
+                    continue
+                frame = self._depth.read_frame()
+                return DriverFrame(
+                    device_ts_us=int(frame.timestamp) % _WRAP,
+                    frame_index=int(frame.frameIndex),
+                    depth_mm=_depth_mm(frame),
+                    rgb=self._latest_rgb,
+                )
+        except openni2.OpenNIError as exc:
+            raise DriverError(f"OpenNI2: {exc}") from exc
+        return None
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        # Streams first: a stream the bindings free after its device crashes OpenNI2.
+        for stream in (self._depth, self._color):
+            stream.stop()
+            stream.close()
+        self._device.close()
+        self._closed = True
