@@ -69,6 +69,7 @@ def test_capture_publishes_every_frame_bit_exact_over_zeromq(
     while (parts := sub.recv(timeout_s=0.5)) is not None:
         if parts[0].startswith(b"status."):
             statuses += 1
+            assert decode(parts).header["skeleton_source"] is True  # the recording has skeletons
             continue
         frames.append(frame_from_envelope(decode(parts)))
     expected = _recorded_depths(recording)

@@ -94,6 +94,7 @@ class CaptureService:
         self._recent_ns: deque[int] = deque()  # host stamps of the last second's frames
         self._notifier = notifier or Notifier(None)
         self._ready = False
+        self._skeleton_source: bool | None = None  # unknown until a driver opened
         self._next_watchdog_ns = 0
         self.stats = CaptureStats()
 
@@ -121,6 +122,7 @@ class CaptureService:
         except DriverError as exc:
             self._failed(exc)
             return None
+        self._skeleton_source = driver.capabilities.skeleton
         if not driver.capabilities.skeleton:
             log.warning(
                 "%s: this driver gives no skeleton; its depth still serves the other sensors",
@@ -209,6 +211,7 @@ class CaptureService:
             "reconnects": s.reconnects,
             "last_error": s.last_error,
             "clock_offset_ns": s.clock_offset_ns,
+            "skeleton_source": self._skeleton_source,
         }
         self._publisher.send(encode(f"status.capture.{self.sensor}", header))
         problem = f", last error: {s.last_error}" if s.last_error else ""
