@@ -102,3 +102,49 @@ def test_a_fakenect_abort_stays_in_the_child_process(tmp_path: Path) -> None:
         check=False,
     )
     assert proc.returncode != 0
+
+
+TILT_CHILD = """
+import json, os, sys
+os.environ["FAKENECT_PATH"] = sys.argv[1]
+from kinectd.drivers.freenect import FreenectDriver, fakenect_library
+driver = FreenectDriver(library=fakenect_library())
+while driver.read(timeout_s=1.0) is None and not driver.finished:
+    pass
+state = driver.tilt_state()
+driver.set_tilt_deg(10.0)
+driver.set_led(1)
+driver.close()
+print(json.dumps({"accel": state.accel_m_s2, "tilt": state.tilt_deg, "status": state.status}))
+"""
+
+
+@needs_fakenect
+def test_fakenect_tilt_state_comes_through_the_struct_binding(tmp_path: Path) -> None:
+    import struct
+
+    folder = tmp_path / "dump"
+    rng = np.random.default_rng(1)
+    write_dump(
+        folder,
+        rng.integers(0, 2048, (1, 480, 640)).astype(np.uint16),
+        rng.integers(0, 256, (1, 480, 640, 3)).astype(np.uint8),
+        [1234],
+    )
+    # An accelerometer/tilt record first: accel counts (100, -819, 20), tilt 10 half degrees.
+    (folder / "a-0.000000-1234.dump").write_bytes(struct.pack("<hhhbxi", 100, -819, 20, 10, 0))
+    index = (folder / "INDEX.txt").read_text()
+    (folder / "INDEX.txt").write_text("a-0.000000-1234.dump\n" + index)
+    proc = subprocess.run(
+        [sys.executable, "-c", TILT_CHILD, str(folder)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    g = 9.80665
+    assert report["accel"] == pytest.approx([100 / 819 * g, -g, 20 / 819 * g])
+    assert report["tilt"] == 5.0
+    assert report["status"] == 0

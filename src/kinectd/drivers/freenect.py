@@ -20,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import glob
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -61,6 +62,25 @@ def fakenect_library() -> str:
     return found[0]
 
 
+class RawTiltState(ctypes.Structure):
+    """libfreenect's ``freenect_raw_tilt_state``: accelerometer counts, tilt in half degrees."""
+
+    _fields_ = (
+        ("accelerometer_x", ctypes.c_int16),
+        ("accelerometer_y", ctypes.c_int16),
+        ("accelerometer_z", ctypes.c_int16),
+        ("tilt_angle", ctypes.c_int8),
+        ("tilt_status", ctypes.c_int),
+    )
+
+
+@dataclass(frozen=True)
+class TiltState:
+    accel_m_s2: tuple[float, float, float]  # libfreenect's calibrated (x, y, z)
+    tilt_deg: float
+    status: int  # 0 stopped, 1 at limit, 4 moving
+
+
 def _bind(lib: ctypes.CDLL) -> None:
     vp, pp = ctypes.c_void_p, ctypes.POINTER(ctypes.c_void_p)
     signatures: dict[str, tuple[list[type], type | None]] = {
@@ -76,6 +96,15 @@ def _bind(lib: ctypes.CDLL) -> None:
         "freenect_stop_depth": ([vp], ctypes.c_int),
         "freenect_stop_video": ([vp], ctypes.c_int),
         "freenect_process_events": ([vp], ctypes.c_int),
+        "freenect_set_tilt_degs": ([vp, ctypes.c_double], ctypes.c_int),
+        "freenect_set_led": ([vp, ctypes.c_int], ctypes.c_int),
+        "freenect_update_tilt_state": ([vp], ctypes.c_int),
+        "freenect_get_tilt_state": ([vp], ctypes.POINTER(RawTiltState)),
+        "freenect_get_tilt_degs": ([ctypes.POINTER(RawTiltState)], ctypes.c_double),
+        "freenect_get_mks_accel": (
+            [ctypes.POINTER(RawTiltState)] + [ctypes.POINTER(ctypes.c_double)] * 3,
+            None,
+        ),
     }
     for name, (args, res) in signatures.items():
         fn = getattr(lib, name)
@@ -164,6 +193,29 @@ class FreenectDriver:
         self._frame_index += 1
         return DriverFrame(
             device_ts_us=ts, frame_index=self._frame_index, depth_mm=raw11_to_mm(raw), rgb=rgb
+        )
+
+    def set_tilt_deg(self, degrees: float) -> None:
+        """Tilt the sensor (libfreenect clamps to the motor's +-31 degrees)."""
+        if self._lib.freenect_set_tilt_degs(self._dev, float(degrees)) < 0:
+            raise DriverError(f"freenect_set_tilt_degs({degrees}) failed")
+
+    def set_led(self, option: int) -> None:
+        """LED: 0 off, 1 green, 2 red, 3 yellow, 4 blink green, 6 blink red/yellow."""
+        if self._lib.freenect_set_led(self._dev, int(option)) < 0:
+            raise DriverError(f"freenect_set_led({option}) failed")
+
+    def tilt_state(self) -> TiltState:
+        """The motor's last reported state (``freenect_update_tilt_state`` first)."""
+        if self._lib.freenect_update_tilt_state(self._dev) < 0:
+            raise DriverError("freenect_update_tilt_state failed")
+        state = self._lib.freenect_get_tilt_state(self._dev)
+        x, y, z = ctypes.c_double(), ctypes.c_double(), ctypes.c_double()
+        self._lib.freenect_get_mks_accel(state, ctypes.byref(x), ctypes.byref(y), ctypes.byref(z))
+        return TiltState(
+            accel_m_s2=(x.value, y.value, z.value),
+            tilt_deg=float(self._lib.freenect_get_tilt_degs(state)),
+            status=int(state.contents.tilt_status),
         )
 
     def close(self) -> None:
