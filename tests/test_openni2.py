@@ -11,8 +11,10 @@ import itertools
 import json
 import subprocess
 import sys
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 pytest.importorskip("openni")
@@ -81,3 +83,80 @@ def test_unknown_device_uri_is_a_driver_error() -> None:
         pytest.skip("OpenNI2 not installed here")
     assert "DriverError:" in proc.stdout
     assert "no-such-device" in proc.stdout
+
+
+NITE = """
+import json, os, sys
+sys.path.insert(0, sys.argv[1])
+import fakenite
+from kinectd.drivers.openni2 import OpenNI2Driver
+from kinectd.drivers.base import DriverError
+try:
+    driver = OpenNI2Driver(b"Dummy", nite_dir="/opt/NiTE2", nite=fakenite)
+except DriverError as exc:
+    print(json.dumps({"skip": str(exc)}), flush=True); os._exit(0)
+frames = [driver.read(timeout_s=2.0) for _ in range(3)]
+driver.close()
+out = {
+    "skeleton": driver.capabilities.skeleton,
+    "valid": [f.skeleton_valid for f in frames],
+    "joints": frames[-1].joints_m.tolist(),
+    "states": frames[-1].states.tolist(),
+    "calls": fakenite.calls,
+}
+print(json.dumps(out), flush=True)
+os._exit(0)  # OpenNI2 2.2's exit-time teardown segfaults (see the driver's docstring)
+"""
+
+
+def test_nite_skeletons_through_a_call_order_enforcing_fake_at_the_binding_seam() -> None:
+    from kinectd.skeleton.topology import KINECT_V1
+
+    tests_dir = str(Path(__file__).resolve().parent)
+    proc = subprocess.run(
+        [sys.executable, "-c", NITE, tests_dir],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    report: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    if "skip" in report:
+        pytest.skip(f"OpenNI2 not installed here: {report['skip']}")
+    assert report["skeleton"] is True
+    # Frame 1 reports a new user (tracking starts), frames 2-3 carry its skeleton.
+    assert report["valid"] == [False, True, True]
+    calls = report["calls"]
+    assert calls[:3] == ["initialize", "UserTracker", "read_frame"]
+    assert calls[3] == "start_skeleton_tracking(1)"
+    assert calls[-2:] == ["UserTracker.close", "unload"]
+    joints = np.array(report["joints"])
+    j = {name: i for i, name in enumerate(KINECT_V1.joints)}
+    # mm -> m, and OpenNI world x (image right) -> Kinect skeleton x (image left).
+    np.testing.assert_allclose(joints[j["Head"]], [0.0, 0.6, 2.0], atol=1e-6)
+    np.testing.assert_allclose(joints[j["ShoulderLeft"]], [0.18, 0.38, 2.0], atol=1e-6)
+    np.testing.assert_allclose(joints[j["KneeRight"]], [-0.11, -0.55, 2.0], atol=1e-6)
+    states = report["states"]
+    assert states[j["Head"]] == 2
+    assert states[j["FootRight"]] == 0  # confidence 0: not tracked
+    assert states[j["HipCenter"]] == 1  # synthesised from the hips: capped at INFERRED
+
+
+def test_the_fake_nite_rejects_calls_out_of_order() -> None:
+    import fakenite
+
+    fakenite._state.update(initialized=False, trackers=0)
+    with pytest.raises(fakenite.CallOrderError, match=r"before nite2\.initialize"):
+        fakenite.UserTracker(object())
+    fakenite.initialize()
+    tracker = fakenite.UserTracker(object())
+    with pytest.raises(fakenite.CallOrderError, match="never reported"):
+        tracker.start_skeleton_tracking(1)
+    tracker.read_frame()
+    with pytest.raises(fakenite.CallOrderError, match="released"):
+        tracker.read_frame()
+    with pytest.raises(fakenite.CallOrderError, match="UserTracker is open"):
+        fakenite.unload()
+    tracker.close()
+    fakenite.unload()
