@@ -316,6 +316,8 @@ class SensorConfig:
     world_from_sensor: Matrix4 | None = None
     depth_intrinsics: Intrinsics = KINECT_V1_DEPTH
     rgb_intrinsics: Intrinsics = KINECT_V1_RGB
+    # openni2 only: folder of a NiTE2 installation for skeletons; "" = depth and RGB only.
+    nite_dir: str = ""
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME_RE.fullmatch(self.name):

@@ -41,5 +41,6 @@ def driver_factory(
         from kinectd.drivers.openni2 import OpenNI2Driver  # noqa: PLC0415
 
         uri = sensor.serial.encode() or None
-        return lambda: OpenNI2Driver(uri)
+        nite_dir = sensor.nite_dir or None
+        return lambda: OpenNI2Driver(uri, nite_dir=nite_dir)
     raise DriverError(f"sensor {sensor.name!r}: driver {sensor.driver.value!r} is not built yet")
