@@ -13,7 +13,7 @@ from collections.abc import Callable, Generator
 from dataclasses import replace
 
 from kinectd.clock import Clock
-from kinectd.drivers.base import DriverFrame, Pacing
+from kinectd.drivers.base import Capabilities, DriverFrame, Pacing
 
 _DEVICE_WRAP = 2**32
 
@@ -111,3 +111,31 @@ class PacedStream:
             return False
         self._clock.sleep(wait_s)
         return True
+
+
+class PacedDriver:
+    """A :class:`~kinectd.drivers.base.Driver` over a :class:`PacedStream` of laps made by
+    ``_lap`` (replay and sim differ only in where their laps come from)."""
+
+    def __init__(
+        self, capabilities: Capabilities, *, pacing: Pacing, loop: bool, clock: Clock
+    ) -> None:
+        self._capabilities = capabilities
+        self._stream = PacedStream(self._lap, pacing=pacing, loop=loop, clock=clock)
+
+    def _lap(self, lap_number: int) -> Lap:
+        raise NotImplementedError  # each driver says where its frames come from
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return self._capabilities
+
+    @property
+    def finished(self) -> bool:
+        return self._stream.finished
+
+    def read(self, timeout_s: float) -> DriverFrame | None:
+        return self._stream.read(timeout_s)
+
+    def close(self) -> None:
+        self._stream.close()

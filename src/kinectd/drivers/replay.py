@@ -9,7 +9,7 @@ from pathlib import Path
 
 from kinectd.clock import Clock, SystemClock
 from kinectd.drivers.base import Capabilities, DriverError, DriverFrame, Pacing
-from kinectd.drivers.paced import Lap, PacedStream
+from kinectd.drivers.paced import Lap, PacedDriver
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import FRAME_PREFIX, FrameMessage, frame_from_envelope, frame_topic
 from kinectd.recording.mcap_file import read_recording, summarize
@@ -31,7 +31,7 @@ def driver_frame(msg: FrameMessage) -> DriverFrame:
     )
 
 
-class ReplayDriver:
+class ReplayDriver(PacedDriver):
     """Plays ``frame.<sensor>`` of ``path``; frames stamped by their recorded host time."""
 
     def __init__(
@@ -47,14 +47,12 @@ class ReplayDriver:
         self._topic = frame_topic(sensor)
         self.bad_messages = 0
         first = self._first_frame()
-        self._capabilities = Capabilities(
+        capabilities = Capabilities(
             depth=first.depth_mm is not None,
             rgb=first.rgb is not None,
             skeleton=first.joints_m is not None,
         )
-        self._stream = PacedStream(
-            self._lap, pacing=pacing, loop=loop, clock=clock or SystemClock()
-        )
+        super().__init__(capabilities, pacing=pacing, loop=loop, clock=clock or SystemClock())
 
     def _first_frame(self) -> FrameMessage:
         for _, msg in self._messages():
@@ -82,17 +80,3 @@ class ReplayDriver:
     def _lap(self, lap_number: int) -> Lap:
         for t_ns, msg in self._messages():
             yield t_ns, driver_frame(msg)
-
-    @property
-    def capabilities(self) -> Capabilities:
-        return self._capabilities
-
-    @property
-    def finished(self) -> bool:
-        return self._stream.finished
-
-    def read(self, timeout_s: float) -> DriverFrame | None:
-        return self._stream.read(timeout_s)
-
-    def close(self) -> None:
-        self._stream.close()

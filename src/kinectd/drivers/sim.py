@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from kinectd.clock import Clock, SystemClock
-from kinectd.drivers.base import Capabilities, DriverFrame, Pacing
-from kinectd.drivers.paced import Lap, PacedStream
+from kinectd.drivers.base import Capabilities, Pacing
+from kinectd.drivers.paced import Lap, PacedDriver
 from kinectd.drivers.replay import driver_frame
 from kinectd.fusion.types import SensorCalibration
 from kinectd.sim.clocks import random_clock
@@ -24,7 +24,7 @@ from kinectd.sim.session import SessionOptions, simulate_session
 from kinectd.sim.truth import TruthTrack, load_truth
 
 
-class SimDriver:
+class SimDriver(PacedDriver):
     """One simulated Kinect v1: depth, RGB and an SDK-like skeleton."""
 
     def __init__(
@@ -47,9 +47,11 @@ class SimDriver:
         self._seed = seed
         self._track: TruthTrack = load_truth(motion, seconds)
         self._options = SessionOptions(with_rgb=with_rgb, interference=NO_INTERFERENCE)
-        self._capabilities = Capabilities(depth=True, rgb=with_rgb, skeleton=True)
-        self._stream = PacedStream(
-            self._lap, pacing=pacing, loop=loop, clock=clock or SystemClock()
+        super().__init__(
+            Capabilities(depth=True, rgb=with_rgb, skeleton=True),
+            pacing=pacing,
+            loop=loop,
+            clock=clock or SystemClock(),
         )
 
     def _lap(self, lap_number: int) -> Lap:
@@ -66,17 +68,3 @@ class SimDriver:
         )
         for capture in captures:
             yield capture.frame.host_ts_ns, driver_frame(capture.frame)
-
-    @property
-    def capabilities(self) -> Capabilities:
-        return self._capabilities
-
-    @property
-    def finished(self) -> bool:
-        return self._stream.finished
-
-    def read(self, timeout_s: float) -> DriverFrame | None:
-        return self._stream.read(timeout_s)
-
-    def close(self) -> None:
-        self._stream.close()
