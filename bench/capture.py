@@ -3,7 +3,8 @@
 Simulates a recording of one sensor (depth, RGB, skeleton), starts ``kinectd capture`` on it
 with the replay driver at the recorded pace (a real process, publishing on tcp loopback to a
 subscriber in this process), and reads the child's CPU time from /proc each second. Reports
-the median per-second CPU use in cores and the delivered frame rate.
+the median per-second CPU use in cores and the delivered frame rate, without and with the
+capture process's software depth-to-RGB registration (same run, same recording).
 
 Usage: python bench/capture.py [--seconds S]
 """
@@ -27,6 +28,7 @@ CONFIG = """
 [[sensors]]
 name = "k0"
 driver = "replay"
+registration = "{registration}"
 position_m = [0.0, 1.0, 2.5]
 target_m = [0.0, 0.9, 0.0]
 """
@@ -49,39 +51,47 @@ def main() -> int:
             SimulateRequest("builtin:walk_circle", rec, seconds=args.seconds + 4, sensors=1),
             Config(),
         )
-        (folder / "config.toml").write_text(CONFIG)
-        endpoint = "tcp://127.0.0.1:5599"
-        child = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "kinectd",
-                "capture",
-                "--sensor",
-                "k0",
-                "--config",
-                str(folder / "config.toml"),
-                "--recording",
-                str(rec),
-                "--endpoint",
-                endpoint,
-                "--once",
-            ]
-        )
-        transport = Transport()
-        sub = transport.subscriber([endpoint], topics=["frame."])
-        try:
-            samples, frames, elapsed_s = _measure(child.pid, sub, args.seconds)
-        finally:
-            child.terminate()
-            child.wait(timeout=20)
-            transport.close()
-    print(
-        f"{os.cpu_count()} cores; capture process: median {statistics.median(samples):.3f} cores "
-        f"(max {max(samples):.3f}) over {len(samples)} s, {frames / elapsed_s:.1f} frames/s "
-        f"received (640x480 depth + RGB + player mask + skeleton)"
-    )
+        print(f"{os.cpu_count()} cores")
+        for registration in ("none", "software"):
+            (folder / "config.toml").write_text(CONFIG.format(registration=registration))
+            samples, fps = _run_capture(folder, rec, args.seconds)
+            print(
+                f"registration {registration}: capture process median "
+                f"{statistics.median(samples):.3f} cores (max {max(samples):.3f}) over "
+                f"{len(samples)} s, {fps:.1f} frames/s received "
+                "(640x480 depth + RGB + player mask + skeleton)"
+            )
     return 0
+
+
+def _run_capture(folder: Path, rec: Path, seconds: float) -> tuple[list[float], float]:
+    endpoint = "tcp://127.0.0.1:5599"
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "kinectd",
+            "capture",
+            "--sensor",
+            "k0",
+            "--config",
+            str(folder / "config.toml"),
+            "--recording",
+            str(rec),
+            "--endpoint",
+            endpoint,
+            "--once",
+        ]
+    )
+    transport = Transport()
+    sub = transport.subscriber([endpoint], topics=["frame."])
+    try:
+        samples, frames, elapsed_s = _measure(child.pid, sub, seconds)
+    finally:
+        child.terminate()
+        child.wait(timeout=20)
+        transport.close()
+    return samples, frames / elapsed_s
 
 
 def _measure(pid: int, sub: Subscriber, seconds: float) -> tuple[list[float], int, float]:

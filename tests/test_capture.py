@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import socket
 import time
 from collections.abc import Iterator
@@ -114,25 +115,43 @@ class _Flaky:
 def test_capture_retries_with_doubling_backoff_and_resumes(
     recording: Path, transport: Transport, tmp_path: Path
 ) -> None:
-    attempts = []
+    clock = ManualClock()
+    attempts: list[int] = []  # the clock at each attempt to open the sensor
 
     def open_driver() -> Driver:
-        attempts.append(1)
+        attempts.append(clock.monotonic_ns())
         if len(attempts) <= 3:
             raise DriverError("no Kinect #0 on the bus")
         if len(attempts) == 4:  # plugged in, then pulled out after 5 frames
             return _Flaky(ReplayDriver(recording, "k0", pacing=Pacing.FAST), fail_after=5)
         return ReplayDriver(recording, "k0", pacing=Pacing.FAST)
 
-    clock = ManualClock()
     pub = transport.publisher(f"ipc://{tmp_path}/k0.ipc")
     service = CaptureService("k0", CAL, open_driver, pub, clock)
     service.run(should_stop=lambda: False)
-    assert clock.slept_s[:3] == [0.5, 1.0, 2.0]  # doubling, never a busy loop
+    gaps_s = [(b - a) / 1e9 for a, b in itertools.pairwise(attempts[:4])]
+    assert gaps_s == [0.5, 1.0, 2.0]  # doubling, never a busy loop
+    assert max(clock.slept_s) <= 0.1  # slept in slices: a stop request is seen quickly
     assert service.stats.driver_errors == 4
     assert service.stats.reconnects == 1
     assert service.stats.last_error == "USB transfer failed (device unplugged)"
     assert service.stats.frames == 5 + len(_recorded_depths(recording))
+
+
+def test_capture_stops_during_a_long_backoff(
+    recording: Path, transport: Transport, tmp_path: Path
+) -> None:
+    clock = ManualClock()
+
+    def open_driver() -> Driver:
+        raise DriverError("no Kinect #0 on the bus")
+
+    pub = transport.publisher(f"ipc://{tmp_path}/k0.ipc")
+    service = CaptureService("k0", CAL, open_driver, pub, clock)
+    # Stop 1.25 s into the run: during the second backoff (0.5 s, then 1 s).
+    service.run(should_stop=lambda: clock.monotonic_ns() >= 1_250_000_000)
+    assert clock.monotonic_ns() <= 1_300_000_000
+    assert service.stats.driver_errors == 2
 
 
 def test_capture_drops_and_counts_a_corrupted_frame(

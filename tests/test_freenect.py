@@ -148,3 +148,157 @@ def test_fakenect_tilt_state_comes_through_the_struct_binding(tmp_path: Path) ->
     assert report["accel"] == pytest.approx([100 / 819 * g, -g, 20 / 819 * g])
     assert report["tilt"] == 5.0
     assert report["status"] == 0
+
+
+def test_registered_depth_mode_struct_binding_against_real_libfreenect() -> None:
+    # freenect_find_depth_mode is a table look-up: it needs no device, so the ctypes layout of
+    # freenect_frame_mode is checked against the real library here; streaming it needs a Kinect.
+    from kinectd.drivers.freenect import DEPTH_REGISTERED, registered_depth_mode
+
+    try:
+        mode = registered_depth_mode()
+    except DriverError as exc:
+        pytest.skip(f"libfreenect not installed: {exc}")
+    assert mode.is_valid == 1
+    assert (mode.width, mode.height, mode.bytes) == (640, 480, 640 * 480 * 2)
+    assert mode.format == DEPTH_REGISTERED
+    assert mode.data_bits_per_pixel == 16
+    assert mode.framerate == 30
+
+
+@pytest.mark.hardware
+def test_registered_depth_streams_from_a_real_kinect() -> None:
+    from kinectd.drivers.freenect import FreenectDriver
+
+    driver = FreenectDriver(registered=True)
+    try:
+        frame = None
+        for _ in range(100):
+            frame = driver.read(timeout_s=1.0)
+            if frame is not None:
+                break
+    finally:
+        driver.close()
+    assert frame is not None
+    assert frame.depth_mm is not None
+    valid = frame.depth_mm[frame.depth_mm > 0]
+    assert valid.size > 1000
+    assert 400 < np.median(valid) < 10_000
+
+
+def _fakenect_config(tmp_path: Path, registration: str) -> Path:
+    cfg = tmp_path / "config.toml"
+    cfg.write_text(
+        "[[sensors]]\n"
+        'name = "kin"\n'
+        'driver = "freenect"\n'
+        f'registration = "{registration}"\n'
+        "position_m = [0.0, 1.0, 2.5]\n"
+        "target_m = [0.0, 0.9, 0.0]\n"
+    )
+    return cfg
+
+
+@needs_fakenect
+def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: Path) -> None:
+    from kinectd.config import load_config
+    from kinectd.geometry.registration import DepthRegistration
+    from kinectd.protocol.codec import decode
+    from kinectd.protocol.messages import frame_from_envelope
+    from kinectd.transport import Transport
+
+    rng = np.random.default_rng(3)
+    n = 6
+    raws = np.full((n, 480, 640), 700, np.uint16) + rng.integers(0, 50, (n, 480, 640)).astype(
+        np.uint16
+    )
+    raws[:, :, :100] = RAW_NO_READING
+    rgbs = rng.integers(0, 256, (n, 480, 640, 3)).astype(np.uint8)
+    stamps = [1000 + 33_000 * i for i in range(n)]
+    dump = tmp_path / "dump"
+    write_dump(dump, raws, rgbs, stamps)
+    # fakenect paces by the dump's times: frame 0 plays at once and may reach the subscriber
+    # before its subscription does (ZeroMQ's slow joiner); the others follow 1 s later, 0.3 s
+    # apart, and must all arrive.
+    index = (dump / "INDEX.txt").read_text().splitlines()
+    renamed = []
+    for name in index:
+        kind, t, ts = name[:-4].split("-")
+        delay_s = 0.0 if ts == str(stamps[0]) else 1.0
+        new = f"{kind}-{float(t) * 30 + delay_s:f}-{ts}{name[-4:]}"
+        (dump / name).rename(dump / new)
+        renamed.append(new)
+    (dump / "INDEX.txt").write_text("\n".join(renamed) + "\n")
+    cfg = _fakenect_config(tmp_path, "software")
+    endpoint = f"ipc://{tmp_path}/kin.ipc"
+    transport = Transport()
+    sub = transport.subscriber([endpoint], topics=["frame.kin"])
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "kinectd",
+            "capture",
+            "--sensor",
+            "kin",
+            "--config",
+            str(cfg),
+            "--endpoint",
+            endpoint,
+            "--fakenect",
+            str(dump),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        frames = []
+        while len(frames) < n and (parts := sub.recv(timeout_s=5.0)) is not None:
+            frames.append(frame_from_envelope(decode(parts)))
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        transport.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr  # the end of the dump ends the capture cleanly
+    got_stamps = [f.device_ts_us for f in frames]
+    assert got_stamps in (stamps, stamps[1:]), stderr
+    cal = load_config(cfg).sensors[0].calibration()
+    reg = DepthRegistration(cal.depth, cal.rgb, cal.rgb_from_depth)
+    by_stamp = {ts: i for i, ts in enumerate(stamps)}
+    for frame in frames:
+        i = by_stamp[frame.device_ts_us]
+        np.testing.assert_array_equal(frame.depth_mm, reg.apply(raw11_to_mm(raws[i])))
+        np.testing.assert_array_equal(frame.rgb, rgbs[i])
+        np.testing.assert_array_equal(frame.calibration.rgb_from_depth, np.eye(4))
+        np.testing.assert_allclose(
+            frame.calibration.world_from_sensor,
+            cal.world_from_sensor @ np.linalg.inv(cal.rgb_from_depth),
+            atol=1e-9,
+        )
+    assert "gives no skeleton" in stderr
+
+
+def test_fakenect_refuses_device_registration_with_a_clear_message(tmp_path: Path) -> None:
+    cfg = _fakenect_config(tmp_path, "device")
+    (tmp_path / "dump").mkdir()
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "kinectd",
+            "capture",
+            "--sensor",
+            "kin",
+            "--config",
+            str(cfg),
+            "--fakenect",
+            str(tmp_path / "dump"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert 'registration = "software"' in proc.stderr

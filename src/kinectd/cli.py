@@ -60,12 +60,39 @@ def _add_pipeline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     cap = sub.add_parser("capture", help="run one sensor's capture process (publishes frames)")
     cap.add_argument("--sensor", required=True, help="the sensor's name in the config")
     cap.add_argument(
-        "--endpoint", default=None, help="ZeroMQ endpoint to bind (default tcp://127.0.0.1:5560+i)"
+        "--endpoint",
+        default=None,
+        help="ZeroMQ endpoint to bind (default: the sensor's endpoint in the config)",
     )
     cap.add_argument("--recording", type=Path, default=None, help="for the replay driver")
     cap.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
     cap.add_argument("--once", action="store_true", help="replay/sim without looping")
+    cap.add_argument(
+        "--fakenect",
+        type=Path,
+        default=None,
+        metavar="DUMP",
+        help="freenect sensors: play a fakenect dump (libfreenect's fakenect-record folder) "
+        "through Debian's fakenect build of libfreenect instead of a device",
+    )
+    # Set by `kinectd run`: end this process when that one ends (no orphans).
+    cap.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
     _add_config(cap)
+
+    run = sub.add_parser(
+        "run", help="supervise one capture process per configured sensor (restarts crashes)"
+    )
+    run.add_argument("--recording", type=Path, default=None, help="for replay sensors")
+    run.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
+    run.add_argument("--once", action="store_true", help="replay/sim without looping")
+    run.add_argument(
+        "--fakenect",
+        action="append",
+        default=[],
+        metavar="SENSOR=DUMP",
+        help="play a fakenect dump on that freenect sensor (repeatable)",
+    )
+    _add_config(run)
 
     rec = sub.add_parser("record", help="record a running pipeline's messages to MCAP")
     rec.add_argument("--out", type=Path, required=True)
@@ -289,17 +316,42 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
+def _run(args: argparse.Namespace) -> int:
+    import os
+
+    from kinectd.clock import SystemClock
+    from kinectd.services.run import RunOptions, capture_children
+    from kinectd.services.supervisor import Supervisor
+
+    dumps: dict[str, Path] = {}
+    for item in args.fakenect:
+        sensor, sep, folder = item.partition("=")
+        if not sep or not sensor or not folder:
+            log.error("--fakenect %r: expected SENSOR=DUMP_FOLDER", item)
+            return 2
+        dumps[sensor] = Path(folder)
+    options = RunOptions(args.config, args.recording, args.fast, args.once, dumps)
+    children = capture_children(_config(args.config), options, os.getpid())
+    stop = _stop_on_signals()
+    Supervisor(children, SystemClock()).run(should_stop=stop.is_set)
+    return 0
+
+
 def _capture(args: argparse.Namespace) -> int:
     import os
 
     from kinectd.clock import SystemClock
-    from kinectd.config import SensorDriver
+    from kinectd.config import SensorDriver, capture_endpoint
     from kinectd.drivers.base import DriverError
     from kinectd.services.capture import CaptureParams, CaptureService
-    from kinectd.services.drivers import driver_factory
+    from kinectd.services.drivers import driver_factory, frame_geometry
     from kinectd.systemd import Notifier, watchdog_interval_s
     from kinectd.transport import Transport
 
+    if args.parent_pid is not None:
+        from kinectd.services.supervisor import die_with_parent
+
+        die_with_parent(args.parent_pid)
     cfg = _config(args.config)
     names = [s.name for s in cfg.sensors]
     if args.sensor not in names:
@@ -307,11 +359,22 @@ def _capture(args: argparse.Namespace) -> int:
         return 2
     index = names.index(args.sensor)
     sensor = cfg.sensors[index]
-    endpoint = args.endpoint or f"tcp://127.0.0.1:{5560 + index}"
+    endpoint = args.endpoint or capture_endpoint(cfg.sensors, index)
     stop = _stop_on_signals()
+    if args.fakenect is not None:
+        if not args.fakenect.is_dir():
+            log.error("--fakenect %s: not a folder (expected a fakenect dump)", args.fakenect)
+            return 2
+        # fakenect reads its dump folder from the environment at the first process_events.
+        os.environ["FAKENECT_PATH"] = str(args.fakenect)
     try:
         open_driver = driver_factory(
-            sensor, index, recording=args.recording, fast=args.fast, loop=not args.once
+            cfg.sensors,
+            index,
+            recording=args.recording,
+            fast=args.fast,
+            loop=not args.once,
+            fakenect=args.fakenect is not None,
         )
     except DriverError as exc:
         log.error("%s", exc)
@@ -324,14 +387,16 @@ def _capture(args: argparse.Namespace) -> int:
             watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC"))
         )
         notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
+        calibration, registration = frame_geometry(sensor)
         service = CaptureService(
             sensor.name,
-            sensor.calibration(),
+            calibration,
             open_driver,
             publisher,
             SystemClock(),
             params,
             notifier,
+            registration,
         )
         service.run(should_stop=stop.is_set)
         notifier.notify(stopping=1)
@@ -350,12 +415,13 @@ def _record(args: argparse.Namespace) -> int:
     import time
 
     from kinectd.clock import SystemClock
+    from kinectd.config import capture_endpoint
     from kinectd.recording.mcap_file import RecordingWriter
     from kinectd.services.record import Recorder
     from kinectd.transport import Transport
 
     cfg = _config(args.config)
-    endpoints = args.endpoint or [f"tcp://127.0.0.1:{5560 + i}" for i in range(len(cfg.sensors))]
+    endpoints = args.endpoint or [capture_endpoint(cfg.sensors, i) for i in range(len(cfg.sensors))]
     stop = _stop_on_signals()
     deadline = None if args.seconds is None else time.monotonic() + args.seconds
     transport = Transport()
@@ -417,6 +483,7 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "info": _info,
     "devices": _devices,
     "capture": _capture,
+    "run": _run,
     "record": _record,
     "tilt": _motor,
     "led": _motor,

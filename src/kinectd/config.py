@@ -28,7 +28,14 @@ import numpy.typing as npt
 
 from kinectd.fusion.params import FusionParams
 from kinectd.fusion.types import SensorCalibration
-from kinectd.geometry.camera import KINECT_V1_DEPTH, KINECT_V1_RGB, Intrinsics, is_rigid, look_at
+from kinectd.geometry.camera import (
+    KINECT_V1_DEPTH,
+    KINECT_V1_RGB,
+    Intrinsics,
+    is_rigid,
+    kinect_v1_rgb_from_depth,
+    look_at,
+)
 from kinectd.skeleton.topologies import TOPOLOGIES
 from kinectd.validation import ParamError, check_range
 
@@ -298,6 +305,27 @@ class SensorDriver(Enum):
     OPENNI2 = "openni2"  # a device through OpenNI2 (with NiTE skeletons)
 
 
+_ENDPOINT_RE: Final = re.compile(r"(tcp|ipc|inproc)://\S+")
+CAPTURE_BASE_PORT: Final = 5560
+
+
+def capture_endpoint(sensors: typing.Sequence[SensorConfig], index: int) -> str:
+    """Where the capture process of ``sensors[index]`` publishes."""
+    return sensors[index].endpoint or f"tcp://127.0.0.1:{CAPTURE_BASE_PORT + index}"
+
+
+class Registration(Enum):
+    """Whether frames' depth is re-sampled onto the RGB camera's pixel grid."""
+
+    NONE = "none"  # depth on the depth camera's grid (the skeleton's frame)
+    SOFTWARE = "software"  # the capture process registers with the intrinsics + rgb_from_depth
+    DEVICE = "device"  # libfreenect's FREENECT_DEPTH_REGISTERED (factory calibration)
+
+
+# Drivers of real devices, whose RGB camera sits beside the depth camera.
+_HARDWARE_DRIVERS: Final = frozenset({SensorDriver.FREENECT, SensorDriver.OPENNI2})
+
+
 @dataclasses.dataclass(frozen=True)
 class SensorConfig:
     """One sensor: its driver and where it is.
@@ -318,6 +346,13 @@ class SensorConfig:
     rgb_intrinsics: Intrinsics = KINECT_V1_RGB
     # openni2 only: folder of a NiTE2 installation for skeletons; "" = depth and RGB only.
     nite_dir: str = ""
+    registration: Registration = Registration.NONE
+    # ZeroMQ endpoint its capture process binds; "" = tcp://127.0.0.1:(5560 + its index).
+    endpoint: str = ""
+    # Depth camera -> RGB camera (4 x 4 rows); None = a Kinect v1's typical transform for
+    # freenect / openni2 sensors and identity for sim / replay (their RGB is rendered from
+    # the depth camera).
+    rgb_from_depth: Matrix4 | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME_RE.fullmatch(self.name):
@@ -327,6 +362,19 @@ class SensorConfig:
         _check_intrinsics("depth_intrinsics", self.depth_intrinsics)
         _check_intrinsics("rgb_intrinsics", self.rgb_intrinsics)
         self._world_from_sensor()
+        self._rgb_from_depth()
+        if self.endpoint and not _ENDPOINT_RE.fullmatch(self.endpoint):
+            raise ParamError(
+                "endpoint",
+                'a ZeroMQ endpoint such as "tcp://10.0.0.2:5560" or "ipc:///run/k0"',
+                self.endpoint,
+            )
+        if self.registration is Registration.DEVICE and self.driver is not SensorDriver.FREENECT:
+            raise ParamError(
+                "registration",
+                '"none" or "software" (only the freenect driver registers on the device)',
+                self.registration.value,
+            )
 
     def calibration(self) -> SensorCalibration:
         """The sensor's intrinsics and 4 x 4 ``world_from_sensor`` extrinsics."""
@@ -334,7 +382,15 @@ class SensorConfig:
             depth=self.depth_intrinsics,
             rgb=self.rgb_intrinsics,
             world_from_sensor=self._world_from_sensor(),
+            rgb_from_depth=self._rgb_from_depth(),
         )
+
+    def _rgb_from_depth(self) -> FloatArray:
+        if self.rgb_from_depth is not None:
+            return _rigid_matrix(self.rgb_from_depth, "rgb_from_depth")
+        if self.driver in _HARDWARE_DRIVERS:
+            return kinect_v1_rgb_from_depth()
+        return np.eye(4)
 
     def _world_from_sensor(self) -> FloatArray:
         if self.world_from_sensor is not None:
@@ -344,7 +400,7 @@ class SensorConfig:
                     "either world_from_sensor or position_m + target_m, not both",
                     self.world_from_sensor,
                 )
-            return _rigid_matrix(self.world_from_sensor)
+            return _rigid_matrix(self.world_from_sensor, "world_from_sensor")
         if self.position_m is None:
             raise ParamError(
                 "position_m", "a pose: position_m and target_m, or world_from_sensor", NOTHING
@@ -364,14 +420,14 @@ class SensorConfig:
             ) from None
 
 
-def _rigid_matrix(rows: Matrix4) -> FloatArray:
+def _rigid_matrix(rows: Matrix4, key: str) -> FloatArray:
     try:
         matrix = np.array(rows, dtype=np.float64)
     except ValueError:
         matrix = np.full((0,), np.nan)  # ragged rows: not a 4 x 4 matrix
     if not is_rigid(matrix, tol=RIGID_TOL):
         raise ParamError(
-            "world_from_sensor",
+            key,
             "a 4 x 4 proper rigid transform (orthonormal rotation with det +1, "
             "last row [0, 0, 0, 1])",
             rows,

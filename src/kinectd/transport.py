@@ -14,6 +14,9 @@ import zmq
 from kinectd.protocol.codec import Part
 
 DEFAULT_HWM = 100  # ~3 s of frames at 30 fps
+# On close a publisher gets this long to hand its queued messages over (the last frames of a
+# stream that ended), without hanging on a subscriber that went away.
+PUBLISHER_LINGER_MS = 500
 
 
 class Transport:
@@ -26,7 +29,7 @@ class Transport:
     def publisher(self, endpoint: str, hwm: int = DEFAULT_HWM) -> Publisher:
         sock: zmq.Socket[bytes] = self._context.socket(zmq.PUB)
         sock.setsockopt(zmq.SNDHWM, hwm)
-        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.LINGER, PUBLISHER_LINGER_MS)
         sock.bind(endpoint)
         self._sockets.append(sock)
         return Publisher(sock)
@@ -46,7 +49,7 @@ class Transport:
 
     def close(self) -> None:
         for sock in self._sockets:
-            sock.close(linger=0)
+            sock.close()  # each with its own LINGER
         self._sockets.clear()
         self._context.term()
 

@@ -74,6 +74,37 @@ class RawTiltState(ctypes.Structure):
     )
 
 
+class FrameMode(ctypes.Structure):
+    """libfreenect's ``freenect_frame_mode`` (passed and returned by value)."""
+
+    _fields_ = (
+        ("reserved", ctypes.c_uint32),
+        ("resolution", ctypes.c_int),
+        ("format", ctypes.c_int32),  # union of video_format / depth_format
+        ("bytes", ctypes.c_int32),
+        ("width", ctypes.c_int16),
+        ("height", ctypes.c_int16),
+        ("data_bits_per_pixel", ctypes.c_int8),
+        ("padding_bits_per_pixel", ctypes.c_int8),
+        ("framerate", ctypes.c_int8),
+        ("is_valid", ctypes.c_int8),
+    )
+
+
+RESOLUTION_MEDIUM = 1  # 640 x 480
+DEPTH_11BIT = 0
+DEPTH_REGISTERED = 4  # mm, aligned to the RGB image by libfreenect's registration tables
+
+
+def registered_depth_mode(library: str = LIBRARY) -> FrameMode:
+    """libfreenect's mode for 640 x 480 depth registered to RGB (DriverError if invalid)."""
+    lib = _load(library)
+    mode: FrameMode = lib.freenect_find_depth_mode(RESOLUTION_MEDIUM, DEPTH_REGISTERED)
+    if not mode.is_valid:
+        raise DriverError(f"{library}: no 640x480 registered depth mode")
+    return mode
+
+
 @dataclass(frozen=True)
 class TiltState:
     accel_m_s2: tuple[float, float, float]  # libfreenect's calibrated (x, y, z)
@@ -88,6 +119,7 @@ def _bind(lib: ctypes.CDLL) -> None:
         "freenect_shutdown": ([vp], ctypes.c_int),
         "freenect_num_devices": ([vp], ctypes.c_int),
         "freenect_open_device": ([vp, pp, ctypes.c_int], ctypes.c_int),
+        "freenect_open_device_by_camera_serial": ([vp, pp, ctypes.c_char_p], ctypes.c_int),
         "freenect_close_device": ([vp], ctypes.c_int),
         "freenect_set_depth_callback": ([vp, _CALLBACK], None),
         "freenect_set_video_callback": ([vp, _CALLBACK], None),
@@ -101,6 +133,8 @@ def _bind(lib: ctypes.CDLL) -> None:
         "freenect_update_tilt_state": ([vp], ctypes.c_int),
         "freenect_get_tilt_state": ([vp], ctypes.POINTER(RawTiltState)),
         "freenect_get_tilt_degs": ([ctypes.POINTER(RawTiltState)], ctypes.c_double),
+        "freenect_find_depth_mode": ([ctypes.c_int, ctypes.c_int], FrameMode),
+        "freenect_set_depth_mode": ([vp, FrameMode], ctypes.c_int),
         "freenect_get_mks_accel": (
             [ctypes.POINTER(RawTiltState)] + [ctypes.POINTER(ctypes.c_double)] * 3,
             None,
@@ -112,16 +146,35 @@ def _bind(lib: ctypes.CDLL) -> None:
         fn.restype = res
 
 
+def _load(library: str) -> ctypes.CDLL:
+    try:
+        lib = ctypes.CDLL(library)
+    except OSError as exc:
+        raise DriverError(f"cannot load {library}: {exc} (install libfreenect0.5)") from exc
+    _bind(lib)
+    return lib
+
+
 class FreenectDriver:
     """One Kinect v1 (device ``index``) through libfreenect; pairs each depth frame with the
-    next RGB frame and hands them out together, stamped with the depth frame's device time."""
+    next RGB frame and hands them out together, stamped with the depth frame's device time.
 
-    def __init__(self, index: int = 0, *, library: str = LIBRARY) -> None:
-        try:
-            self._lib = ctypes.CDLL(library)
-        except OSError as exc:
-            raise DriverError(f"cannot load {library}: {exc} (install libfreenect0.5)") from exc
-        _bind(self._lib)
+    With ``registered`` the device streams libfreenect's registered depth (millimetres on the
+    RGB camera's grid, from the factory calibration the device reports) instead of raw 11-bit
+    values. fakenect supports only raw depth: registering a fakenect dump is the capture
+    process's ``software`` registration.
+    """
+
+    def __init__(
+        self,
+        index: int = 0,
+        *,
+        serial: str = "",
+        library: str = LIBRARY,
+        registered: bool = False,
+    ) -> None:
+        self._lib = _load(library)
+        self._registered = registered
         self._ctx = ctypes.c_void_p()
         self._dev = ctypes.c_void_p()
         self._depth: tuple[int, npt.NDArray[np.uint16]] | None = None
@@ -132,25 +185,38 @@ class FreenectDriver:
         # Keep the C callbacks alive as long as the device may call them.
         self._depth_cb = _CALLBACK(self._on_depth)
         self._video_cb = _CALLBACK(self._on_video)
-        self._open(index)
+        self._open(index, serial)
 
-    def _open(self, index: int) -> None:
+    def _open(self, index: int, serial: str) -> None:
         if self._lib.freenect_init(ctypes.byref(self._ctx), None) < 0:
             raise DriverError("freenect_init failed")
         count = self._lib.freenect_num_devices(self._ctx)
-        if (
-            index >= count
-            or self._lib.freenect_open_device(self._ctx, ctypes.byref(self._dev), index) < 0
-        ):
+        if serial:
+            opened = self._lib.freenect_open_device_by_camera_serial(
+                self._ctx, ctypes.byref(self._dev), serial.encode()
+            )
+            which = f"serial {serial}"
+        else:
+            opened = -1 if index >= count else self._open_index(index)
+            which = f"#{index}"
+        if opened < 0:
             self._lib.freenect_shutdown(self._ctx)
-            raise DriverError(f"cannot open Kinect #{index} through libfreenect ({count} found)")
+            raise DriverError(f"cannot open Kinect {which} through libfreenect ({count} found)")
         self._lib.freenect_set_depth_callback(self._dev, self._depth_cb)
         self._lib.freenect_set_video_callback(self._dev, self._video_cb)
+        if self._registered:
+            mode = self._lib.freenect_find_depth_mode(RESOLUTION_MEDIUM, DEPTH_REGISTERED)
+            if not mode.is_valid or self._lib.freenect_set_depth_mode(self._dev, mode) < 0:
+                raise DriverError("libfreenect: cannot select registered depth")
         if (
             self._lib.freenect_start_depth(self._dev) < 0
             or self._lib.freenect_start_video(self._dev) < 0
         ):
-            raise DriverError(f"Kinect #{index}: cannot start the depth and video streams")
+            raise DriverError("libfreenect: cannot start the depth and video streams")
+
+    def _open_index(self, index: int) -> int:
+        result: int = self._lib.freenect_open_device(self._ctx, ctypes.byref(self._dev), index)
+        return result
 
     def _on_depth(self, dev: int, data: int, timestamp: int) -> None:
         # The buffer belongs to libfreenect once the callback returns: copy it now.
@@ -191,8 +257,9 @@ class FreenectDriver:
         self._depth = self._video = None
         self.raw_depth = raw
         self._frame_index += 1
+        depth_mm = raw if self._registered else raw11_to_mm(raw)
         return DriverFrame(
-            device_ts_us=ts, frame_index=self._frame_index, depth_mm=raw11_to_mm(raw), rgb=rgb
+            device_ts_us=ts, frame_index=self._frame_index, depth_mm=depth_mm, rgb=rgb
         )
 
     def set_tilt_deg(self, degrees: float) -> None:

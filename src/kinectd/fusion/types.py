@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from kinectd.geometry.camera import KINECT_V1_DEPTH, KINECT_V1_RGB, Intrinsics
+from kinectd.geometry.camera import KINECT_V1_DEPTH, KINECT_V1_RGB, Intrinsics, invert_rigid
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -39,6 +39,16 @@ class SensorCalibration:
         """The sensor's optical centre in the world frame (3,)."""
         out: FloatArray = self.world_from_sensor[:3, 3]
         return out
+
+    def registered(self) -> SensorCalibration:
+        """The calibration of frames registered to RGB: the sensor frame becomes the RGB
+        camera's (depth on the RGB grid, pose ``world_from_sensor @ depth_from_rgb``)."""
+        return SensorCalibration(
+            depth=self.rgb,
+            rgb=self.rgb,
+            world_from_sensor=self.world_from_sensor @ invert_rigid(self.rgb_from_depth),
+            rgb_from_depth=np.eye(4),
+        )
 
 
 @dataclass(frozen=True)

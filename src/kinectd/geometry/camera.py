@@ -134,3 +134,32 @@ def is_rigid(matrix: npt.ArrayLike, tol: float = 1e-6) -> bool:
         and abs(np.linalg.det(r) - 1.0) < tol
         and np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], atol=tol)
     )
+
+
+def _kinect_v1_rgb_from_depth() -> FloatArray:
+    """Depth (IR) camera -> RGB camera of a Kinect v1, in the sensor convention (4 x 4).
+
+    N. Burrus' stereo calibration (the intrinsics above) gives R and T in OpenCV's camera
+    frame (+x right, +y down); OpenKinect's code applies them as P_rgb = R^T (P_ir - T), which
+    puts the RGB camera 2.0 cm to the sensor's right of the IR camera, as on the device. The
+    sensor convention flips x and y: F = diag(-1, -1, 1), so rgb_from_depth = F R^T F and
+    translation -F R^T T.
+    """
+    r_cv = np.array(
+        [
+            [9.9984628826577793e-01, 1.2635359098409581e-03, -1.7487233004436643e-02],
+            [-1.4779096108364480e-03, 9.9992385683542895e-01, -1.2251380107679535e-02],
+            [1.7470421412464927e-02, 1.2275341476520762e-02, 9.9977202419716948e-01],
+        ]
+    )
+    t_cv_m = np.array([1.9985242312092553e-02, -7.4423738761617583e-04, -1.0916736334336222e-02])
+    flip = np.diag([-1.0, -1.0, 1.0])
+    m = np.eye(4)
+    m[:3, :3] = flip @ r_cv.T @ flip
+    m[:3, 3] = -flip @ r_cv.T @ t_cv_m
+    return m
+
+
+def kinect_v1_rgb_from_depth() -> FloatArray:
+    """A fresh copy of the Kinect v1's typical depth -> RGB extrinsics (4 x 4)."""
+    return _kinect_v1_rgb_from_depth()

@@ -10,6 +10,7 @@ as ``status.capture.<sensor>`` every ``status_period_s``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections import deque
 from collections.abc import Callable
@@ -20,6 +21,8 @@ import numpy as np
 from kinectd.clock import Clock
 from kinectd.drivers.base import Driver, DriverError, DriverFrame
 from kinectd.fusion.types import SensorCalibration
+from kinectd.geometry.camera import transform_points
+from kinectd.geometry.registration import DepthRegistration
 from kinectd.protocol.codec import encode
 from kinectd.protocol.messages import FrameMessage, encode_frame
 from kinectd.skeleton.topology import KINECT_V1
@@ -69,6 +72,22 @@ def check_frame(frame: DriverFrame, calibration: SensorCalibration) -> str | Non
     return None
 
 
+def register_frame(
+    frame: DriverFrame, registration: DepthRegistration, calibration: SensorCalibration
+) -> DriverFrame:
+    """The frame moved into the RGB camera's frame: depth (and the player mask) re-sampled on
+    the RGB grid, joints transformed by ``rgb_from_depth``."""
+    depth, players = frame.depth_mm, frame.player_index
+    if depth is not None and players is not None:
+        depth, players = registration.apply_with_labels(depth, players)
+    elif depth is not None:
+        depth = registration.apply(depth)
+    joints = frame.joints_m
+    if joints is not None:
+        joints = transform_points(calibration.rgb_from_depth, joints).astype(np.float32)
+    return dataclasses.replace(frame, depth_mm=depth, player_index=players, joints_m=joints)
+
+
 class CaptureService:
     """Runs one sensor until ``should_stop()`` or the driver's stream ends."""
 
@@ -81,9 +100,15 @@ class CaptureService:
         clock: Clock,
         params: CaptureParams = CaptureParams(),
         notifier: Notifier | None = None,
+        registration: DepthRegistration | None = None,
     ) -> None:
         self.sensor = sensor
-        self.calibration = calibration
+        self.calibration = calibration  # of the driver's frames
+        self._registration = registration
+        # Registered frames live in the RGB camera's frame and carry its calibration.
+        self.published_calibration = (
+            calibration if registration is None else calibration.registered()
+        )
         self._open_driver = open_driver
         self._publisher = publisher
         self._clock = clock
@@ -103,7 +128,7 @@ class CaptureService:
         while not should_stop():
             driver = self._connect()
             if driver is None:
-                self._clock.sleep(backoff_s)
+                self._wait(backoff_s, should_stop)
                 backoff_s = min(2 * backoff_s, self._params.backoff_max_s)
                 continue
             backoff_s = self._params.backoff_initial_s
@@ -115,6 +140,16 @@ class CaptureService:
             finally:
                 driver.close()
             self.stats.reconnects += 1
+
+    def _wait(self, duration_s: float, should_stop: Callable[[], bool]) -> None:
+        """Sleep ``duration_s`` in slices of the read timeout, so a stop request during a
+        long backoff is honoured as fast as one during streaming."""
+        end_ns = self._clock.monotonic_ns() + round(duration_s * 1e9)
+        while not should_stop():
+            left_s = (end_ns - self._clock.monotonic_ns()) / 1e9
+            if left_s <= 0:
+                return
+            self._clock.sleep(min(left_s, self._params.read_timeout_s))
 
     def _connect(self) -> Driver | None:
         try:
@@ -157,6 +192,8 @@ class CaptureService:
             return
         host_ns = self._clock.monotonic_ns()
         self.stats.clock_offset_ns = self._offsets.update(frame.device_ts_us, host_ns)
+        if self._registration is not None:
+            frame = register_frame(frame, self._registration, self.calibration)
         j = KINECT_V1.num_joints
         message = FrameMessage(
             sensor=self.sensor,
@@ -169,7 +206,7 @@ class CaptureService:
             if frame.joints_m is not None
             else np.full((j, 3), np.nan, dtype=np.float32),
             states=frame.states if frame.states is not None else np.zeros(j, dtype=np.uint8),
-            calibration=self.calibration,
+            calibration=self.published_calibration,
             skeleton_valid=frame.skeleton_valid and frame.joints_m is not None,
             depth_mm=frame.depth_mm,
             rgb=frame.rgb,

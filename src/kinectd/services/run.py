@@ -1,0 +1,51 @@
+"""What ``kinectd run`` starts: one ``kinectd capture`` child per configured sensor.
+
+Each child is the same command an operator (or a ``kinectd-capture@`` systemd unit) would
+type, plus ``--parent-pid`` so that it ends with the supervisor; each publishes on its
+sensor's configured endpoint.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from kinectd.config import Config
+from kinectd.services.supervisor import ChildSpec
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    config_path: Path | None = None
+    recording: Path | None = None  # for replay sensors
+    fast: bool = False
+    once: bool = False
+    fakenect_dumps: Mapping[str, Path] = field(default_factory=dict)  # sensor -> dump folder
+
+
+def capture_children(cfg: Config, options: RunOptions, parent_pid: int) -> list[ChildSpec]:
+    """One capture child per sensor of ``cfg`` (ValueError naming an unknown fakenect sensor)."""
+    names = {s.name for s in cfg.sensors}
+    unknown = sorted(set(options.fakenect_dumps) - names)
+    if unknown:
+        known = ", ".join(sorted(names))
+        raise ValueError(f"--fakenect {unknown[0]}=...: no such sensor (the config has {known})")
+    return [_capture_child(name, options, parent_pid) for name in (s.name for s in cfg.sensors)]
+
+
+def _capture_child(sensor: str, options: RunOptions, parent_pid: int) -> ChildSpec:
+    argv = [sys.executable, "-m", "kinectd", "capture", "--sensor", sensor]
+    argv += ["--parent-pid", str(parent_pid)]
+    if options.config_path is not None:
+        argv += ["--config", str(options.config_path)]
+    if options.recording is not None:
+        argv += ["--recording", str(options.recording)]
+    if options.fast:
+        argv.append("--fast")
+    if options.once:
+        argv.append("--once")
+    if sensor in options.fakenect_dumps:
+        argv += ["--fakenect", str(options.fakenect_dumps[sensor])]
+    return ChildSpec(name=f"capture.{sensor}", argv=tuple(argv))
