@@ -204,7 +204,11 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
     from kinectd.config import load_config
     from kinectd.geometry.registration import DepthRegistration
     from kinectd.protocol.codec import decode
-    from kinectd.protocol.messages import frame_from_envelope
+    from kinectd.protocol.messages import (
+        CalibrationMessage,
+        frame_from_envelope,
+        message_from_envelope,
+    )
     from kinectd.transport import Transport
 
     rng = np.random.default_rng(3)
@@ -232,7 +236,7 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
     cfg = _fakenect_config(tmp_path, "software")
     endpoint = f"ipc://{tmp_path}/kin.ipc"
     transport = Transport()
-    sub = transport.subscriber([endpoint], topics=["frame.kin"])
+    sub = transport.subscriber([endpoint], topics=["frame.kin", "calibration.kin"])
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -252,9 +256,13 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
         text=True,
     )
     try:
-        frames = []
+        frames, calibrations = [], []
         while len(frames) < n and (parts := sub.recv(timeout_s=5.0)) is not None:
-            frames.append(frame_from_envelope(decode(parts)))
+            message = message_from_envelope(decode(parts))
+            if isinstance(message, CalibrationMessage):
+                calibrations.append(message)
+            else:
+                frames.append(frame_from_envelope(decode(parts)))
         _, stderr = proc.communicate(timeout=30)
     finally:
         transport.close()
@@ -277,6 +285,12 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
             atol=1e-9,
         )
     assert "gives no skeleton" in stderr
+    assert calibrations  # the frames' geometry, also on its own channel
+    assert {(c.driver, c.registration) for c in calibrations} == {("freenect", "software")}
+    np.testing.assert_array_equal(
+        calibrations[0].calibration.world_from_sensor, frames[0].calibration.world_from_sensor
+    )
+    assert calibrations[0].calibration.depth == cal.rgb
 
 
 def test_fakenect_refuses_device_registration_with_a_clear_message(tmp_path: Path) -> None:

@@ -19,7 +19,7 @@ from kinectd.offline.evaluate import evaluate, write_json, write_plots
 from kinectd.offline.fuse import FuseRequest, run_fuse
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 from kinectd.protocol.codec import decode
-from kinectd.protocol.messages import FrameMessage, message_from_envelope
+from kinectd.protocol.messages import CalibrationMessage, FrameMessage, message_from_envelope
 from kinectd.recording.mcap_file import read_metadata, read_recording
 from kinectd.vision.faces import HaarFaceDetector
 
@@ -54,13 +54,21 @@ def test_recording_holds_frames_and_truth_per_sensor(session: tuple[Path, Path, 
     first_frame = None
     for m in read_recording(rec):
         topics[m.topic] = topics.get(m.topic, 0) + 1
-        if first_frame is None and m.topic.startswith("frame."):
+        if first_frame is None and m.topic == "frame.k0":
             first_frame = message_from_envelope(decode(m.parts))
     for s in ("k0", "k1", "k2", "k3"):
         # ~30 fps for 5 s minus drops; every frame has its truth.
         assert 120 <= topics[f"frame.{s}"] <= 151
         assert topics[f"truth.{s}"] == topics[f"frame.{s}"]
+        assert topics[f"calibration.{s}"] == 1  # written first, the frames' geometry
     assert isinstance(first_frame, FrameMessage)
+    first = next(read_recording(rec, topics=["calibration.k0"]))
+    calibration = message_from_envelope(decode(first.parts))
+    assert isinstance(calibration, CalibrationMessage)
+    assert calibration.driver == "sim"
+    np.testing.assert_array_equal(
+        calibration.calibration.world_from_sensor, first_frame.calibration.world_from_sensor
+    )
     assert first_frame.depth_mm is not None
     assert first_frame.rgb is not None
     assert read_metadata(rec)["motion"] == "builtin:walk_circle"

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from kinectd.fusion.types import SensorCalibration, SkeletonFlag, Terms, UnifiedSkeleton
-from kinectd.geometry.camera import look_at
+from kinectd.geometry.camera import Intrinsics, kinect_v1_rgb_from_depth, look_at
 from kinectd.protocol.codec import (
     PROTOCOL_MAJOR,
     ProtocolError,
@@ -17,6 +17,7 @@ from kinectd.protocol.codec import (
     split_payload,
 )
 from kinectd.protocol.messages import (
+    CalibrationMessage,
     FrameMessage,
     FrameSetEvaluation,
     FusedFrame,
@@ -83,6 +84,39 @@ def test_frame_round_trip_is_exact() -> None:
         back.calibration.world_from_sensor, msg.calibration.world_from_sensor
     )
     assert back.calibration.depth == msg.calibration.depth
+
+
+def test_calibration_round_trip_keeps_every_field() -> None:
+    cal = SensorCalibration(
+        depth=Intrinsics(580.0, 581.5, 320.5, 240.25, 640, 480),
+        rgb=Intrinsics(520.0, 521.0, 319.0, 250.0, 1280, 1024),
+        world_from_sensor=look_at(np.array([2.5, 1.1, 0.3]), np.array([0.0, 0.9, 0.0])),
+        rgb_from_depth=kinect_v1_rgb_from_depth(),
+    )
+    msg = CalibrationMessage("kin", 123_456_789, cal, "software", "freenect", "A00362A1")
+    parts = encode_message(msg)
+    assert parts[0] == b"calibration.kin"
+    assert len(parts) == 2  # header only
+    back = message_from_envelope(decode(parts))
+    assert isinstance(back, CalibrationMessage)
+    assert (back.sensor, back.host_ts_ns, back.registration, back.driver, back.serial) == (
+        "kin",
+        123_456_789,
+        "software",
+        "freenect",
+        "A00362A1",
+    )
+    assert back.calibration.depth == cal.depth
+    assert back.calibration.rgb == cal.rgb
+    np.testing.assert_array_equal(back.calibration.world_from_sensor, cal.world_from_sensor)
+    np.testing.assert_array_equal(back.calibration.rgb_from_depth, cal.rgb_from_depth)
+
+
+def test_calibration_of_another_sensor_than_its_topic_is_rejected() -> None:
+    msg = CalibrationMessage("k0", 0, SensorCalibration(), "none", "sim")
+    parts = encode_message(msg)
+    with pytest.raises(ProtocolError, match=r"calibration\.k9: header sensor 'k0' != topic"):
+        message_from_envelope(decode([b"calibration.k9", *parts[1:]]))
 
 
 def test_frame_without_images_has_only_two_buffers() -> None:

@@ -384,7 +384,10 @@ def _capture(args: argparse.Namespace) -> int:
         publisher = transport.publisher(endpoint)
         log.info("%s: publishing frame.%s on %s", sensor.driver.value, sensor.name, endpoint)
         params = CaptureParams(
-            watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC"))
+            watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC")),
+            driver_name=sensor.driver.value,
+            registration_name=sensor.registration.value,
+            serial=sensor.serial,
         )
         notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
         calibration, registration = frame_geometry(sensor)

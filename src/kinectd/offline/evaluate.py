@@ -77,7 +77,7 @@ def read_fused(path: Path) -> FusedRecording:
             out.frames[(msg.sensor, msg.seq)] = msg
         elif isinstance(msg, TruthMessage):
             out.truths[(msg.sensor, msg.seq)] = msg
-        else:
+        elif isinstance(msg, FrameSetEvaluation):
             out.evaluations[msg.seq] = msg
     out.bad_messages += stats.bad_messages
     return out

@@ -18,7 +18,12 @@ import numpy as np
 from kinectd import __version__
 from kinectd.config import Config
 from kinectd.fusion.types import SensorCalibration
-from kinectd.protocol.messages import encode_frame, encode_truth
+from kinectd.protocol.messages import (
+    CalibrationMessage,
+    encode_calibration,
+    encode_frame,
+    encode_truth,
+)
 from kinectd.recording.mcap_file import RecordingWriter
 from kinectd.sim.clocks import SensorClock, random_clock
 from kinectd.sim.rig import ring_rig, sensor_names
@@ -86,6 +91,9 @@ def run_simulate(request: SimulateRequest, cfg: Config) -> SimulateResult:
     }
     count = 0
     with RecordingWriter(request.out, metadata=metadata) as writer:
+        for name, calibration in zip(names, rig, strict=True):
+            message = CalibrationMessage(name, 0, calibration, registration="none", driver="sim")
+            writer.write(encode_calibration(message), 0)
         for capture in simulate_session(
             track.times_s, track.joints_world_m, rig, names, clocks, rng, options
         ):

@@ -1,8 +1,9 @@
 """The protocol's message types and their mapping onto the envelope (kinectd.protocol.codec).
 
-Topics: ``frame.<sensor>`` (one capture of one sensor), ``truth.<sensor>`` (the simulator's
-ground truth of that capture), ``skeleton.<method>`` (a fused skeleton: ``unified`` live;
-offline also ``select``, ``blend`` and the evaluation baselines).
+Topics: ``frame.<sensor>`` (one capture of one sensor), ``calibration.<sensor>`` (the
+sensor's calibration and frame geometry, repeated for late joiners), ``truth.<sensor>`` (the
+simulator's ground truth of that capture), ``skeleton.<method>`` (a fused skeleton:
+``unified`` live; offline also ``select``, ``blend`` and the evaluation baselines).
 
 Clocks: ``device_ts_us`` is the sensor's own (wrapping, uint32) clock; ``host_ts_ns`` the
 capturing host's monotonic clock; ``wall_ts_ns`` its UTC wall clock; ``exposure_ns`` (truth
@@ -34,6 +35,7 @@ FloatArray = npt.NDArray[np.float64]
 
 FRAME_PREFIX = "frame."
 TRUTH_PREFIX = "truth."
+CALIBRATION_PREFIX = "calibration."
 SKELETON_PREFIX = "skeleton."
 UNIFIED_TOPIC = "skeleton.unified"
 TOPOLOGY_KINECT_V1 = "kinect_v1"
@@ -41,6 +43,10 @@ TOPOLOGY_KINECT_V1 = "kinect_v1"
 
 def frame_topic(sensor: str) -> str:
     return FRAME_PREFIX + sensor
+
+
+def calibration_topic(sensor: str) -> str:
+    return CALIBRATION_PREFIX + sensor
 
 
 def truth_topic(sensor: str) -> str:
@@ -212,10 +218,7 @@ def encode_frame(msg: FrameMessage) -> list[bytes]:
         "wall_ts_ns": msg.wall_ts_ns,
         "topology": msg.topology,
         "skeleton_valid": msg.skeleton_valid,
-        "depth_intrinsics": _intrinsics_fields(cal.depth),
-        "rgb_intrinsics": _intrinsics_fields(cal.rgb),
-        "world_from_sensor": cal.world_from_sensor.tolist(),
-        "rgb_from_depth": cal.rgb_from_depth.tolist(),
+        **_calibration_fields(cal),
     }
     arrays: dict[str, npt.NDArray[Any]] = {
         "joints_m": np.asarray(msg.joints_m, dtype=np.float32),
@@ -236,8 +239,8 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
         raise ProtocolError(f"{env.topic}: header sensor {env.header['sensor']!r} != topic")
     joints = _array(env, "joints_m", (None, 3), "<f4")
     states = _array(env, "states", (joints.shape[0],), "|u1")
-    depth_k = _intrinsics(env, "depth_intrinsics")
-    rgb_k = _intrinsics(env, "rgb_intrinsics")
+    cal = _calibration(env)
+    depth_k, rgb_k = cal.depth, cal.rgb
     depth = _optional_array(env, "depth_mm", (depth_k.height_px, depth_k.width_px), "<u2")
     rgb = _optional_array(env, "rgb", (rgb_k.height_px, rgb_k.width_px, 3), "|u1")
     player = _optional_array(env, "player_index", (depth_k.height_px, depth_k.width_px), "|u1")
@@ -250,12 +253,7 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
         wall_ts_ns=_get(env, "wall_ts_ns", int),
         joints_m=joints,
         states=states,
-        calibration=SensorCalibration(
-            depth=depth_k,
-            rgb=rgb_k,
-            world_from_sensor=_matrix4(env, "world_from_sensor"),
-            rgb_from_depth=_matrix4(env, "rgb_from_depth"),
-        ),
+        calibration=cal,
         skeleton_valid=_get(env, "skeleton_valid", bool),
         depth_mm=depth,
         rgb=rgb,
@@ -266,6 +264,77 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
 
 def decode_frame(parts: Sequence[Part]) -> FrameMessage:
     return frame_from_envelope(decode(parts))
+
+
+def _calibration_fields(cal: SensorCalibration) -> dict[str, Any]:
+    return {
+        "depth_intrinsics": _intrinsics_fields(cal.depth),
+        "rgb_intrinsics": _intrinsics_fields(cal.rgb),
+        "world_from_sensor": cal.world_from_sensor.tolist(),
+        "rgb_from_depth": cal.rgb_from_depth.tolist(),
+    }
+
+
+def _calibration(env: Envelope) -> SensorCalibration:
+    return SensorCalibration(
+        depth=_intrinsics(env, "depth_intrinsics"),
+        rgb=_intrinsics(env, "rgb_intrinsics"),
+        world_from_sensor=_matrix4(env, "world_from_sensor"),
+        rgb_from_depth=_matrix4(env, "rgb_from_depth"),
+    )
+
+
+# ---------------------------------------------------------------- calibration
+
+
+@dataclass(frozen=True)
+class CalibrationMessage:
+    """A sensor's calibration and how its frames are made (topic ``calibration.<sensor>``).
+
+    Header only. The capture process sends it when its driver opens and with every status, so
+    a recording started at any time holds it; ``kinectd simulate`` writes one per sensor
+    first. ``calibration`` is that of the published frames (registered frames: the RGB
+    camera's), ``registration`` the sensor's setting ("none", "software", "device"),
+    ``driver`` and ``serial`` from the config.
+    """
+
+    sensor: str
+    host_ts_ns: int
+    calibration: SensorCalibration
+    registration: str
+    driver: str
+    serial: str = ""
+
+    @property
+    def topic(self) -> str:
+        return calibration_topic(self.sensor)
+
+
+def encode_calibration(msg: CalibrationMessage) -> list[bytes]:
+    header = {
+        "kind": "calibration",
+        "sensor": msg.sensor,
+        "host_ts_ns": msg.host_ts_ns,
+        "registration": msg.registration,
+        "driver": msg.driver,
+        "serial": msg.serial,
+        **_calibration_fields(msg.calibration),
+    }
+    return encode(calibration_topic(msg.sensor), header)
+
+
+def calibration_from_envelope(env: Envelope) -> CalibrationMessage:
+    sensor = _expect_topic(env, CALIBRATION_PREFIX)
+    if _get(env, "sensor", str) != sensor:
+        raise ProtocolError(f"{env.topic}: header sensor {env.header['sensor']!r} != topic")
+    return CalibrationMessage(
+        sensor=sensor,
+        host_ts_ns=_get(env, "host_ts_ns", int),
+        calibration=_calibration(env),
+        registration=_get(env, "registration", str),
+        driver=_get(env, "driver", str),
+        serial=_get(env, "serial", str),
+    )
 
 
 # ---------------------------------------------------------------- ground truth
@@ -471,13 +540,15 @@ def evaluation_from_envelope(env: Envelope) -> FrameSetEvaluation:
         raise ProtocolError(f"{env.topic}: bbox_error / ideal_bone_lengths_m not numbers") from exc
 
 
-Message = FrameMessage | TruthMessage | SkeletonMessage | FrameSetEvaluation
+Message = FrameMessage | CalibrationMessage | TruthMessage | SkeletonMessage | FrameSetEvaluation
 
 
 def message_from_envelope(env: Envelope) -> Message:
     """Decode any known topic; ProtocolError for an unknown one."""
     if env.topic.startswith(FRAME_PREFIX):
         return frame_from_envelope(env)
+    if env.topic.startswith(CALIBRATION_PREFIX):
+        return calibration_from_envelope(env)
     if env.topic.startswith(TRUTH_PREFIX):
         return truth_from_envelope(env)
     if env.topic.startswith(SKELETON_PREFIX):
@@ -485,13 +556,16 @@ def message_from_envelope(env: Envelope) -> Message:
     if env.topic == EVAL_TOPIC:
         return evaluation_from_envelope(env)
     raise ProtocolError(
-        f"topic {env.topic!r}: unknown (expected frame., truth., skeleton. or {EVAL_TOPIC})"
+        f"topic {env.topic!r}: unknown "
+        f"(expected frame., calibration., truth., skeleton. or {EVAL_TOPIC})"
     )
 
 
 def encode_message(msg: Message) -> list[bytes]:
     if isinstance(msg, FrameMessage):
         return encode_frame(msg)
+    if isinstance(msg, CalibrationMessage):
+        return encode_calibration(msg)
     if isinstance(msg, TruthMessage):
         return encode_truth(msg)
     if isinstance(msg, SkeletonMessage):

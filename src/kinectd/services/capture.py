@@ -5,7 +5,8 @@ it with the host's monotonic and wall clocks, attaches the calibration from the 
 publishes it. When the sensor goes away (``DriverError``) it reports it, closes the driver and
 opens it again after a backoff that doubles up to a ceiling; it never busy-loops (every read
 has a timeout). Status (fps, frames, drops, errors, the device-to-host clock offset) goes out
-as ``status.capture.<sensor>`` every ``status_period_s``.
+as ``status.capture.<sensor>`` every ``status_period_s``, each time after a
+``calibration.<sensor>`` message (also sent whenever a driver opens).
 """
 
 from __future__ import annotations
@@ -24,7 +25,12 @@ from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.camera import transform_points
 from kinectd.geometry.registration import DepthRegistration
 from kinectd.protocol.codec import encode
-from kinectd.protocol.messages import FrameMessage, encode_frame
+from kinectd.protocol.messages import (
+    CalibrationMessage,
+    FrameMessage,
+    encode_calibration,
+    encode_frame,
+)
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.offsets import ClockOffsetEstimator
 from kinectd.systemd import Notifier
@@ -41,6 +47,10 @@ class CaptureParams:
     status_period_s: float = 1.0
     # Feed systemd's watchdog this often, and only while frames flow (None: no watchdog).
     watchdog_interval_s: float | None = None
+    # What the calibration.<sensor> messages say about the sensor (from its config).
+    driver_name: str = ""
+    registration_name: str = "none"
+    serial: str = ""
 
 
 @dataclass
@@ -158,6 +168,7 @@ class CaptureService:
             self._failed(exc)
             return None
         self._skeleton_source = driver.capabilities.skeleton
+        self._publish_calibration()
         if not driver.capabilities.skeleton:
             log.warning(
                 "%s: this driver gives no skeleton; its depth still serves the other sensors",
@@ -235,7 +246,19 @@ class CaptureService:
             recent.popleft()
         self.stats.fps = float(len(recent) - 1)
 
+    def _publish_calibration(self) -> None:
+        message = CalibrationMessage(
+            sensor=self.sensor,
+            host_ts_ns=self._clock.monotonic_ns(),
+            calibration=self.published_calibration,
+            registration=self._params.registration_name,
+            driver=self._params.driver_name,
+            serial=self._params.serial,
+        )
+        self._publisher.send(encode_calibration(message))
+
     def _publish_status(self) -> None:
+        self._publish_calibration()  # repeated, so that a late subscriber gets it too
         s = self.stats
         header = {
             "kind": "status",
