@@ -1,17 +1,19 @@
-"""The ``kinectd`` command line. The only module that calls sys.exit or reads the environment."""
+"""The ``kinectd`` command line: parser, dispatch and the offline commands.
+
+With :mod:`kinectd.cli_live` (the live pipeline's commands) it is the top layer: the only
+code that installs signal handlers, reads the environment or calls sys.exit.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from kinectd import __version__
+from kinectd import __version__, cli_live
 
 if TYPE_CHECKING:
     from kinectd.config import Config
@@ -46,7 +48,8 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check-config", help="load and validate a config file")
     check.add_argument("path", type=Path, nargs="?", default=None)
     _add_offline(sub)
-    _add_pipeline(sub)
+    cli_live.add_parsers(sub)
+    _add_tools(sub)
     return p
 
 
@@ -56,55 +59,7 @@ def _add_config(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_pipeline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    cap = sub.add_parser("capture", help="run one sensor's capture process (publishes frames)")
-    cap.add_argument("--sensor", required=True, help="the sensor's name in the config")
-    cap.add_argument(
-        "--endpoint",
-        default=None,
-        help="ZeroMQ endpoint to bind (default: the sensor's endpoint in the config)",
-    )
-    cap.add_argument("--recording", type=Path, default=None, help="for the replay driver")
-    cap.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
-    cap.add_argument("--once", action="store_true", help="replay/sim without looping")
-    cap.add_argument(
-        "--fakenect",
-        type=Path,
-        default=None,
-        metavar="DUMP",
-        help="freenect sensors: play a fakenect dump (libfreenect's fakenect-record folder) "
-        "through Debian's fakenect build of libfreenect instead of a device",
-    )
-    # Set by `kinectd run`: end this process when that one ends (no orphans).
-    cap.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
-    _add_config(cap)
-
-    run = sub.add_parser(
-        "run", help="supervise one capture process per configured sensor (restarts crashes)"
-    )
-    run.add_argument("--recording", type=Path, default=None, help="for replay sensors")
-    run.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
-    run.add_argument("--once", action="store_true", help="replay/sim without looping")
-    run.add_argument(
-        "--fakenect",
-        action="append",
-        default=[],
-        metavar="SENSOR=DUMP",
-        help="play a fakenect dump on that freenect sensor (repeatable)",
-    )
-    _add_config(run)
-
-    rec = sub.add_parser("record", help="record a running pipeline's messages to MCAP")
-    rec.add_argument("--out", type=Path, required=True)
-    rec.add_argument(
-        "--endpoint",
-        action="append",
-        default=None,
-        help="endpoint(s) to subscribe to (default: every configured sensor's capture endpoint)",
-    )
-    rec.add_argument("--seconds", type=float, default=None, help="stop after this long")
-    _add_config(rec)
-
+def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sub.add_parser("devices", help="list the Kinect v1 devices on the USB bus")
     tilt = sub.add_parser("tilt", help="tilt a Kinect model 1414 (degrees, -31 to 31)")
     tilt.add_argument("degrees", type=float)
@@ -308,143 +263,6 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo(args.config, args.seconds, args.motion, args.mode, args.seed, sys.stdout)
 
 
-def _stop_on_signals() -> threading.Event:
-    """SIGTERM / SIGINT only set this flag; the service loops notice it within a timeout."""
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    return stop
-
-
-def _run(args: argparse.Namespace) -> int:
-    import os
-
-    from kinectd.clock import SystemClock
-    from kinectd.services.run import RunOptions, capture_children
-    from kinectd.services.supervisor import Supervisor
-
-    dumps: dict[str, Path] = {}
-    for item in args.fakenect:
-        sensor, sep, folder = item.partition("=")
-        if not sep or not sensor or not folder:
-            log.error("--fakenect %r: expected SENSOR=DUMP_FOLDER", item)
-            return 2
-        dumps[sensor] = Path(folder)
-    options = RunOptions(args.config, args.recording, args.fast, args.once, dumps)
-    children = capture_children(_config(args.config), options, os.getpid())
-    stop = _stop_on_signals()
-    Supervisor(children, SystemClock()).run(should_stop=stop.is_set)
-    return 0
-
-
-def _capture(args: argparse.Namespace) -> int:
-    import os
-
-    from kinectd.clock import SystemClock
-    from kinectd.config import SensorDriver, capture_endpoint
-    from kinectd.drivers.base import DriverError
-    from kinectd.services.capture import CaptureParams, CaptureService
-    from kinectd.services.drivers import driver_factory, frame_geometry
-    from kinectd.systemd import Notifier, watchdog_interval_s
-    from kinectd.transport import Transport
-
-    if args.parent_pid is not None:
-        from kinectd.services.supervisor import die_with_parent
-
-        die_with_parent(args.parent_pid)
-    cfg = _config(args.config)
-    names = [s.name for s in cfg.sensors]
-    if args.sensor not in names:
-        log.error("sensor %r: not in the config (its sensors: %s)", args.sensor, ", ".join(names))
-        return 2
-    index = names.index(args.sensor)
-    sensor = cfg.sensors[index]
-    endpoint = args.endpoint or capture_endpoint(cfg.sensors, index)
-    stop = _stop_on_signals()
-    if args.fakenect is not None:
-        if not args.fakenect.is_dir():
-            log.error("--fakenect %s: not a folder (expected a fakenect dump)", args.fakenect)
-            return 2
-        # fakenect reads its dump folder from the environment at the first process_events.
-        os.environ["FAKENECT_PATH"] = str(args.fakenect)
-    try:
-        open_driver = driver_factory(
-            cfg.sensors,
-            index,
-            recording=args.recording,
-            fast=args.fast,
-            loop=not args.once,
-            fakenect=args.fakenect is not None,
-        )
-    except DriverError as exc:
-        log.error("%s", exc)
-        return 2
-    transport = Transport()
-    try:
-        publisher = transport.publisher(endpoint)
-        log.info("%s: publishing frame.%s on %s", sensor.driver.value, sensor.name, endpoint)
-        params = CaptureParams(
-            watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC")),
-            driver_name=sensor.driver.value,
-            registration_name=sensor.registration.value,
-            serial=sensor.serial,
-        )
-        notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
-        calibration, registration = frame_geometry(sensor)
-        service = CaptureService(
-            sensor.name,
-            calibration,
-            open_driver,
-            publisher,
-            SystemClock(),
-            params,
-            notifier,
-            registration,
-        )
-        service.run(should_stop=stop.is_set)
-        notifier.notify(stopping=1)
-        notifier.close()
-    finally:
-        transport.close()
-    if sensor.driver is SensorDriver.OPENNI2:
-        # OpenNI2 2.2 segfaults in its own exit-time teardown (kinectd.drivers.openni2).
-        logging.shutdown()
-        sys.stdout.flush()
-        os._exit(0)
-    return 0
-
-
-def _record(args: argparse.Namespace) -> int:
-    import time
-
-    from kinectd.clock import SystemClock
-    from kinectd.config import capture_endpoint
-    from kinectd.recording.mcap_file import RecordingWriter
-    from kinectd.services.record import Recorder
-    from kinectd.transport import Transport
-
-    cfg = _config(args.config)
-    endpoints = args.endpoint or [capture_endpoint(cfg.sensors, i) for i in range(len(cfg.sensors))]
-    stop = _stop_on_signals()
-    deadline = None if args.seconds is None else time.monotonic() + args.seconds
-    transport = Transport()
-    try:
-        subscriber = transport.subscriber(endpoints)
-        with RecordingWriter(
-            args.out, metadata={"generator": f"kinectd {__version__} record"}
-        ) as w:
-            recorder = Recorder(subscriber, w, SystemClock())
-            recorder.run(
-                lambda: stop.is_set() or (deadline is not None and time.monotonic() > deadline)
-            )
-    finally:
-        transport.close()
-    sys.stdout.write(
-        f"{args.out}: {recorder.stats.messages} messages, {recorder.stats.dropped} dropped\n"
-    )
-    return 0
-
-
 def _devices(args: argparse.Namespace) -> int:
     from kinectd.drivers.usb import format_devices, list_kinects
 
@@ -485,9 +303,7 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "tune": _tune,
     "info": _info,
     "devices": _devices,
-    "capture": _capture,
-    "run": _run,
-    "record": _record,
+    **cli_live.COMMANDS,
     "tilt": _motor,
     "led": _motor,
 }

@@ -464,12 +464,74 @@ def default_sensors() -> tuple[SensorConfig, ...]:
     )
 
 
+class SyncClock(Enum):
+    """Which clock the fusion worker matches frames on."""
+
+    MONOTONIC = "monotonic"  # the capture hosts' monotonic stamps: every process on one host
+    WALL = "wall"  # the wall-clock stamps: hosts kept in sync by NTP / PTP
+    ARRIVAL = "arrival"  # monotonic stamps moved by each sensor's measured arrival offset
+
+
+@dataclasses.dataclass(frozen=True)
+class ServiceConfig:
+    """The fusion worker's sockets and software synchronisation (``[service]``)."""
+
+    skeleton_endpoint: str = "tcp://127.0.0.1:5570"
+    control_endpoint: str = "tcp://127.0.0.1:5571"
+    # Messages queued per subscriber before it starts losing them (a stalled game engine
+    # never slows the pipeline): 30 = 1 s of skeletons.
+    subscriber_hwm: int = 30
+    frame_rate_hz: float = 30.0
+    sync_clock: SyncClock = SyncClock.MONOTONIC
+    # Frames within this of a set's reference time are one set (default: half a period).
+    sync_tolerance_ms: float = 16.7
+    # How long after a set's time to wait for a late sensor before fusing what is there.
+    sync_wait_ms: float = 50.0
+    status_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for key in ("skeleton_endpoint", "control_endpoint"):
+            value = getattr(self, key)
+            if not isinstance(value, str) or not _ENDPOINT_RE.fullmatch(value):
+                raise ParamError(key, 'a ZeroMQ endpoint such as "tcp://127.0.0.1:5570"', value)
+        check_range("subscriber_hwm", self.subscriber_hwm, low=1)
+        check_range("frame_rate_hz", self.frame_rate_hz, low=1.0, high=240.0)
+        period_ms = 1000.0 / self.frame_rate_hz
+        check_range("sync_tolerance_ms", self.sync_tolerance_ms, low=0.1, high=period_ms)
+        check_range("sync_wait_ms", self.sync_wait_ms, low=0.0, high=1000.0)
+        check_range("status_period_s", self.status_period_s, low=0.1, high=60.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class SecurityConfig:
+    """Optional CURVE encryption and authentication of every socket (``[security]``).
+
+    Paths are relative to the config file. ``server_key``: the certificate every kinectd
+    server socket uses (``.key_secret`` on hosts that bind; the public ``.key`` suffices on
+    hosts that only subscribe); ``client_key``: this host's own ``.key_secret``;
+    ``authorized_keys``: the folder of client public keys a server accepts.
+    """
+
+    curve: bool = False
+    server_key: str = ""
+    client_key: str = ""
+    authorized_keys: str = ""
+
+    def __post_init__(self) -> None:
+        if self.curve:
+            for key in ("server_key", "client_key", "authorized_keys"):
+                if not getattr(self, key):
+                    raise ParamError(key, "a path (curve = true needs all three keys)", "")
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
     """Everything ``config.toml`` holds; ``Config()`` equals the shipped file."""
 
     fusion: FusionParams = dataclasses.field(default_factory=FusionParams)
     sensors: tuple[SensorConfig, ...] = dataclasses.field(default_factory=default_sensors)
+    service: ServiceConfig = dataclasses.field(default_factory=ServiceConfig)
+    security: SecurityConfig = dataclasses.field(default_factory=SecurityConfig)
     log_level: str = "INFO"
 
     def __post_init__(self) -> None:

@@ -111,6 +111,7 @@ class Fuser:
         self._previous_by_sensor: dict[str, FloatArray] = {}
         self._last_seen_us: dict[str, int] = {}
         self._filter_ts_us: int | None = None
+        self._faces: dict[str, tuple[int, bool]] = {}  # sensor -> (searched at us, found)
 
     def _make_filter(self) -> OneEuroFilter | None:
         if self.params.filter is OutputFilter.NONE:
@@ -134,6 +135,7 @@ class Fuser:
         self._previous_by_sensor.clear()
         self._last_seen_us.clear()
         self._filter_ts_us = None
+        self._faces.clear()
         if self._filter is not None:
             self._filter.reset()
 
@@ -187,16 +189,21 @@ class Fuser:
             return None
         head = self._topology.index("Head")
         profiles = self._facing.profile_search(views)
+        period_us = round(self.params.facing.face_period_ms * 1000)
         found: dict[str, bool] = {}
         for i, f in enumerate(prep.frames):
             if f.rgb is None or not prep.valid[i]:
                 continue
-            search = face_search(f.joints_m[head], f.calibration, self.params.facing)
-            if search is None:
-                found[f.sensor] = False
+            recent = self._faces.get(f.sensor)
+            if recent is not None and 0 <= prep.timestamp_us - recent[0] < period_us:
+                found[f.sensor] = recent[1]
                 continue
-            search = replace(search, profiles=profiles[i])
-            found[f.sensor] = bool(self._face_detector.detect(f.rgb, search))
+            search = face_search(f.joints_m[head], f.calibration, self.params.facing)
+            hit = search is not None and bool(
+                self._face_detector.detect(f.rgb, replace(search, profiles=profiles[i]))
+            )
+            self._faces[f.sensor] = (prep.timestamp_us, hit)
+            found[f.sensor] = hit
         return found
 
     # -- fusion ------------------------------------------------------------------------------

@@ -77,6 +77,10 @@ class FacingParams:
     mirror_angle_deg: float = 90.0
     # A sensor that had a face stays facing through this many consecutive missed detections.
     face_miss_frames: int = 6
+    # Search each sensor's RGB for a face at most this often and reuse the result in
+    # between (0 = every frame set). The face test is smoothed over face_miss_frames anyway;
+    # every 100 ms cuts the fusion's largest cost by two thirds.
+    face_period_ms: float = 0.0
     # Face width used to derive the search window and the detector's size bounds.
     face_width_m: float = 0.15
     # Detections narrower than min_size_ratio or wider than max_size_ratio times the
@@ -94,6 +98,7 @@ class FacingParams:
         check_range("hysteresis_deg", self.hysteresis_deg, low=0.0, high=90.0)
         check_range("mirror_angle_deg", self.mirror_angle_deg, low=0.0, high=180.0, low_open=True)
         check_range("face_miss_frames", self.face_miss_frames, low=0)
+        check_range("face_period_ms", self.face_period_ms, low=0.0, high=1000.0)
         check_range("face_width_m", self.face_width_m, low=0.0, low_open=True, high=1.0)
         check_range("min_size_ratio", self.min_size_ratio, low=0.0, low_open=True)
         if self.max_size_ratio <= self.min_size_ratio:

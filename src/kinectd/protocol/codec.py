@@ -17,6 +17,8 @@ major version (new keys are ignored) and rejects other majors.
 from __future__ import annotations
 
 import math
+import reprlib
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,6 +45,21 @@ class ProtocolError(ValueError):
     """A message that does not follow the protocol; the text names the topic and the problem."""
 
 
+_SHORT_REPR = reprlib.Repr()
+_SHORT_REPR.maxlevel = 3
+
+
+def short_repr(value: object) -> str:
+    """The repr of a received value for an error message: bounded in depth and length (a
+    deeply nested value's plain repr raises RecursionError, a huge one floods the log)."""
+    return _SHORT_REPR.repr(value)
+
+
+def _check_topic(topic: str) -> None:
+    if not topic or not topic.isascii() or " " in topic:
+        raise ProtocolError(f"topic {short_repr(topic)}: expected non-empty ASCII without spaces")
+
+
 @dataclass(frozen=True)
 class Envelope:
     """One decoded message: its topic, header fields and named arrays."""
@@ -66,8 +83,7 @@ def encode(
 
     ``header`` must not hold the reserved keys ``"v"`` and ``"buffers"``; they are added.
     """
-    if not topic or not topic.isascii() or " " in topic:
-        raise ProtocolError(f"topic {topic!r}: expected non-empty ASCII without spaces")
+    _check_topic(topic)
     reserved = {"v", "buffers"} & set(header)
     if reserved:
         raise ProtocolError(f"{topic}: header keys {sorted(reserved)} are reserved")
@@ -96,7 +112,9 @@ def _unpack_header(topic: str, raw: bytes) -> dict[str, Any]:
         or len(version) != 2
         or not all(isinstance(x, int) for x in version)
     ):
-        raise ProtocolError(f"{topic}: header 'v' must be [major, minor], got {version!r}")
+        raise ProtocolError(
+            f"{topic}: header 'v' must be [major, minor], got {short_repr(version)}"
+        )
     if version[0] != PROTOCOL_MAJOR:
         raise ProtocolError(
             f"{topic}: protocol major version {version[0]}, this reader speaks {PROTOCOL_MAJOR}"
@@ -109,25 +127,31 @@ _Descriptor = tuple[str, np.dtype[Any], tuple[int, ...]]
 
 def _descriptor(topic: str, d: object) -> _Descriptor:
     if not isinstance(d, dict):
-        raise ProtocolError(f"{topic}: buffer descriptor {d!r} is not a map")
+        raise ProtocolError(f"{topic}: buffer descriptor {short_repr(d)} is not a map")
     name, dtype, shape = d.get("name"), d.get("dtype"), d.get("shape")
     if not isinstance(name, str):
-        raise ProtocolError(f"{topic}: buffer descriptor without a string 'name': {d!r}")
-    if dtype not in ALLOWED_DTYPES:
-        raise ProtocolError(f"{topic}: buffer {name!r}: dtype {dtype!r} not allowed")
+        raise ProtocolError(f"{topic}: buffer descriptor without a string 'name': {short_repr(d)}")
+    if not isinstance(dtype, str) or dtype not in ALLOWED_DTYPES:
+        raise ProtocolError(
+            f"{topic}: buffer {short_repr(name)}: dtype {short_repr(dtype)} not allowed"
+        )
     if (
         not isinstance(shape, list)
         or len(shape) > MAX_BUFFER_DIMS
         or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in shape)
     ):
-        raise ProtocolError(f"{topic}: buffer {name!r}: bad shape {shape!r}")
-    return name, np.dtype(dtype), tuple(shape)
+        raise ProtocolError(f"{topic}: buffer {short_repr(name)}: bad shape {short_repr(shape)}")
+    dt = np.dtype(dtype)
+    if math.prod(max(s, 1) for s in shape) * dt.itemsize > sys.maxsize:
+        # numpy cannot even describe such an array, empty (a zero length) or not
+        raise ProtocolError(f"{topic}: buffer {short_repr(name)}: shape {shape} is too large")
+    return name, dt, tuple(shape)
 
 
 def _descriptors(topic: str, header: Mapping[str, Any]) -> list[_Descriptor]:
     raw = header.get("buffers", [])
     if not isinstance(raw, list):
-        raise ProtocolError(f"{topic}: header 'buffers' must be a list, got {raw!r}")
+        raise ProtocolError(f"{topic}: header 'buffers' must be a list, got {short_repr(raw)}")
     out = [_descriptor(topic, d) for d in raw]
     names = [n for n, _, _ in out]
     if len(set(names)) != len(names):
@@ -147,6 +171,7 @@ def decode(parts: Sequence[Part]) -> Envelope:
         topic = bytes(parts[0]).decode("ascii")
     except UnicodeDecodeError as exc:
         raise ProtocolError(f"topic {bytes(parts[0])[:40]!r} is not ASCII") from exc
+    _check_topic(topic)
     header = _unpack_header(topic, bytes(parts[1]))
     descriptors = _descriptors(topic, header)
     buffers = parts[2:]
@@ -176,7 +201,11 @@ def join_payload(parts: Sequence[Part]) -> bytes:
 
 def split_payload(topic: str, payload: bytes) -> list[Part]:
     """The multipart message ``[topic, header, buffers...]`` of a recording payload."""
-    unpacker = msgpack.Unpacker(raw=False, strict_map_key=True)
+    _check_topic(topic)
+    # the default max_buffer_size (100 MiB) would refuse a bigger payload with BufferFull
+    unpacker = msgpack.Unpacker(
+        raw=False, strict_map_key=True, max_buffer_size=max(1, len(payload))
+    )
     unpacker.feed(payload)
     try:
         header = unpacker.unpack()

@@ -29,7 +29,7 @@ from kinectd.fusion.types import (
     UnifiedSkeleton,
 )
 from kinectd.geometry.camera import Intrinsics
-from kinectd.protocol.codec import Envelope, Part, ProtocolError, decode, encode
+from kinectd.protocol.codec import Envelope, Part, ProtocolError, decode, encode, short_repr
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -70,7 +70,9 @@ def _get(env: Envelope, key: str, kind: type | tuple[type, ...], optional: bool 
         return None
     ok = isinstance(value, kind) and not (isinstance(value, bool) and bool not in _as_tuple(kind))
     if not ok:
-        raise ProtocolError(f"{env.topic}: header {key!r} = {value!r}, expected {_kind_name(kind)}")
+        raise ProtocolError(
+            f"{env.topic}: header {key!r} = {short_repr(value)}, expected {_kind_name(kind)}"
+        )
     return value
 
 
@@ -116,11 +118,15 @@ def _matrix4(env: Envelope, key: str) -> FloatArray:
 
 
 def _is_numeric_grid(value: object) -> bool:
-    return isinstance(value, list) and all(
-        isinstance(row, list)
-        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in row)
-        for row in value
+    return (
+        isinstance(value, list)
+        and all(isinstance(row, list) and _is_numbers(row) for row in value)
+        and len({len(row) for row in value}) <= 1  # rectangular: numpy refuses ragged rows
     )
+
+
+def _is_numbers(value: list[Any]) -> bool:
+    return all(isinstance(x, int | float) and not isinstance(x, bool) for x in value)
 
 
 def _intrinsics_fields(k: Intrinsics) -> dict[str, Any]:
@@ -138,14 +144,21 @@ def _intrinsics(env: Envelope, key: str) -> Intrinsics:
     value = _get(env, key, dict)
     try:
         floats = [float(value[k]) for k in ("fx_px", "fy_px", "cx_px", "cy_px")]
-        width, height = int(value["width_px"]), int(value["height_px"])
+        width, height = value["width_px"], value["height_px"]
     except (KeyError, TypeError, ValueError) as exc:
         raise ProtocolError(
             f"{env.topic}: header {key!r} must hold fx_px, fy_px, cx_px, cy_px, width_px, "
             f"height_px numbers ({exc})"
         ) from exc
+    if not all(isinstance(n, int) and not isinstance(n, bool) for n in (width, height)):
+        raise ProtocolError(
+            f"{env.topic}: header {key!r}: width_px and height_px must be integers, got "
+            f"{short_repr(width)} x {short_repr(height)}"
+        )
     if width <= 0 or height <= 0 or not all(np.isfinite(floats)) or min(floats[:2]) <= 0:
-        raise ProtocolError(f"{env.topic}: header {key!r} has impossible values {value!r}")
+        raise ProtocolError(
+            f"{env.topic}: header {key!r} has impossible values {short_repr(value)}"
+        )
     fx, fy, cx, cy = floats
     return Intrinsics(fx, fy, cx, cy, width, height)
 
@@ -462,10 +475,13 @@ def _skeleton(env: Envelope) -> UnifiedSkeleton:
     positions = _array(env, "positions_m", (None, 3), "<f4")
     j = positions.shape[0]
     sensors = _str_list(env, "sensors")
-    heading = np.asarray(_get(env, "heading_world", list), dtype=np.float64)
-    if heading.shape != (3,):
+    heading_list = _get(env, "heading_world", list)
+    if len(heading_list) != 3 or not _is_numbers(heading_list):
         raise ProtocolError(f"{env.topic}: 'heading_world' must be 3 numbers")
+    heading = np.asarray(heading_list, dtype=np.float64)
     sources = _get(env, "normal_sources", dict)
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in sources.values()):
+        raise ProtocolError(f"{env.topic}: 'normal_sources' must map names to integer counts")
     return UnifiedSkeleton(
         timestamp_us=_get(env, "timestamp_us", int),
         positions_m=positions.astype(np.float64),
@@ -479,7 +495,7 @@ def _skeleton(env: Envelope) -> UnifiedSkeleton:
         facing=_str_list(env, "facing"),
         heading_world=heading,
         terms=_terms(env),
-        normal_sources={str(k): int(v) for k, v in sources.items()},
+        normal_sources={str(k): v for k, v in sources.items()},
         faces_detected=_str_list(env, "faces_detected"),
     )
 

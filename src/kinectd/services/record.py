@@ -8,8 +8,12 @@ that is not a protocol message is dropped and counted, never written.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+import signal
+import subprocess
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from kinectd.clock import Clock
 from kinectd.protocol.codec import ProtocolError, decode
@@ -49,3 +53,55 @@ class Recorder:
         self._last_ns = max(self._last_ns, self._clock.monotonic_ns())
         self._writer.write(parts, self._last_ns)
         self.stats.messages += 1
+
+
+class RecorderProcess:
+    """``kinectd record`` in a child process: the fusion worker's ``record start/stop``.
+
+    A child, so that compressing and writing hundreds of MB/s never delays the fusion loop,
+    and a crash of either leaves the other running. ``argv`` is the command without
+    ``--out``; files without a given path go to ``directory``, named by the wall clock.
+    """
+
+    def __init__(self, argv: Sequence[str], directory: Path, clock: Clock) -> None:
+        self._argv = list(argv)
+        self._directory = directory
+        self._clock = clock
+        self._process: subprocess.Popen[bytes] | None = None
+        self._path: str | None = None
+
+    @property
+    def active(self) -> str | None:
+        if self._process is not None and self._process.poll() is not None:
+            log.error("recorder of %s exited with %s", self._path, self._process.returncode)
+            self._process, self._path = None, None
+        return self._path
+
+    def start(self, path: str | None) -> str:
+        if self.active is not None:
+            raise ValueError(f"already recording to {self._path}")
+        if path is None:
+            stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(self._clock.wall_ns() / 1e9))
+            path = str(self._directory / f"kinectd-{stamp}.mcap")
+        self._process = subprocess.Popen([*self._argv, "--out", path], stdin=subprocess.DEVNULL)
+        self._path = path
+        log.info("recording to %s (pid %d)", path, self._process.pid)
+        return path
+
+    def stop(self, timeout_s: float = 10.0) -> str:
+        process, path = self._process, self.active
+        if process is None or path is None:
+            raise ValueError("not recording")
+        process.send_signal(signal.SIGTERM)  # the recorder closes its file on SIGTERM
+        try:
+            process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        self._process, self._path = None, None
+        log.info("recorded %s", path)
+        return path
+
+    def close(self) -> None:
+        if self.active is not None:
+            self.stop()

@@ -1,4 +1,5 @@
-"""What ``kinectd run`` starts: one ``kinectd capture`` child per configured sensor.
+"""What ``kinectd run`` starts: one ``kinectd capture`` child per configured sensor and the
+fusion worker (``kinectd fusion``).
 
 Each child is the same command an operator (or a ``kinectd-capture@`` systemd unit) would
 type, plus ``--parent-pid`` so that it ends with the supervisor; each publishes on its
@@ -23,16 +24,23 @@ class RunOptions:
     fast: bool = False
     once: bool = False
     fakenect_dumps: Mapping[str, Path] = field(default_factory=dict)  # sensor -> dump folder
+    fusion: bool = True  # also run the fusion worker
 
 
-def capture_children(cfg: Config, options: RunOptions, parent_pid: int) -> list[ChildSpec]:
-    """One capture child per sensor of ``cfg`` (ValueError naming an unknown fakenect sensor)."""
+def pipeline_children(cfg: Config, options: RunOptions, parent_pid: int) -> list[ChildSpec]:
+    """The children of ``kinectd run`` (ValueError naming an unknown fakenect sensor)."""
     names = {s.name for s in cfg.sensors}
     unknown = sorted(set(options.fakenect_dumps) - names)
     if unknown:
         known = ", ".join(sorted(names))
         raise ValueError(f"--fakenect {unknown[0]}=...: no such sensor (the config has {known})")
-    return [_capture_child(name, options, parent_pid) for name in (s.name for s in cfg.sensors)]
+    children = [_capture_child(s.name, options, parent_pid) for s in cfg.sensors]
+    if options.fusion:
+        argv = [sys.executable, "-m", "kinectd", "fusion", "--parent-pid", str(parent_pid)]
+        if options.config_path is not None:
+            argv += ["--config", str(options.config_path)]
+        children.append(ChildSpec(name="fusion", argv=tuple(argv)))
+    return children
 
 
 def _capture_child(sensor: str, options: RunOptions, parent_pid: int) -> ChildSpec:

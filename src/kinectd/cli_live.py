@@ -1,0 +1,445 @@
+"""The live pipeline's commands: capture, run, fusion, listen, ctl, record, keys.
+
+Part of the top layer with :mod:`kinectd.cli`: signal handlers, the environment
+(``NOTIFY_SOCKET``, ``WATCHDOG_USEC``, ``FAKENECT_PATH``, ``STATE_DIRECTORY``) and process exit
+codes live here; everything they run is in :mod:`kinectd.services`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from kinectd import __version__
+
+if TYPE_CHECKING:
+    from kinectd.config import Config
+    from kinectd.protocol.messages import SkeletonMessage
+    from kinectd.transport import Transport
+
+log = logging.getLogger("kinectd")
+
+
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config", type=Path, default=None, help="config.toml (default: built-in defaults)"
+    )
+
+
+def _config(path: Path | None) -> Config:
+    from kinectd.config import Config, load_config
+
+    return load_config(path) if path is not None else Config()
+
+
+def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """The live pipeline's subcommands."""
+    cap = sub.add_parser("capture", help="run one sensor's capture process (publishes frames)")
+    cap.add_argument("--sensor", required=True, help="the sensor's name in the config")
+    cap.add_argument(
+        "--endpoint",
+        default=None,
+        help="ZeroMQ endpoint to bind (default: the sensor's endpoint in the config)",
+    )
+    cap.add_argument("--recording", type=Path, default=None, help="for the replay driver")
+    cap.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
+    cap.add_argument("--once", action="store_true", help="replay/sim without looping")
+    cap.add_argument(
+        "--fakenect",
+        type=Path,
+        default=None,
+        metavar="DUMP",
+        help="freenect sensors: play a fakenect dump (libfreenect's fakenect-record folder) "
+        "through Debian's fakenect build of libfreenect instead of a device",
+    )
+    # Set by `kinectd run`: end this process when that one ends (no orphans).
+    cap.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
+    _add_config(cap)
+
+    run = sub.add_parser(
+        "run",
+        help="supervise one capture process per configured sensor and the fusion worker "
+        "(restarts crashes)",
+    )
+    run.add_argument(
+        "--no-fusion", action="store_true", help="only the capture processes (fusion elsewhere)"
+    )
+    run.add_argument("--recording", type=Path, default=None, help="for replay sensors")
+    run.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
+    run.add_argument("--once", action="store_true", help="replay/sim without looping")
+    run.add_argument(
+        "--fakenect",
+        action="append",
+        default=[],
+        metavar="SENSOR=DUMP",
+        help="play a fakenect dump on that freenect sensor (repeatable)",
+    )
+    _add_config(run)
+
+    rec = sub.add_parser("record", help="record a running pipeline's messages to MCAP")
+    rec.add_argument("--out", type=Path, required=True)
+    rec.add_argument(
+        "--endpoint",
+        action="append",
+        default=None,
+        help="endpoint(s) to subscribe to (default: every configured sensor's capture "
+        "endpoint and the fusion worker's skeleton endpoint)",
+    )
+    rec.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    _add_config(rec)
+
+    fusion = sub.add_parser(
+        "fusion", help="the fusion worker: frames of every sensor -> skeleton.unified"
+    )
+    fusion.add_argument(
+        "--recordings",
+        type=Path,
+        default=None,
+        help="folder of `record start` files (default: $STATE_DIRECTORY or the current folder)",
+    )
+    fusion.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
+    _add_config(fusion)
+
+    listen = sub.add_parser("listen", help="print the unified skeletons of a running pipeline")
+    listen.add_argument("--endpoint", default=None, help="default: [service] skeleton_endpoint")
+    listen.add_argument("--count", type=int, default=None, help="stop after this many")
+    listen.add_argument("--json", action="store_true", help="one JSON object per skeleton")
+    _add_config(listen)
+
+    ctl = sub.add_parser("ctl", help="send a command to the fusion worker's control socket")
+    ctl.add_argument(
+        "words",
+        nargs="+",
+        help="status | reset_bones | weights A B G | "
+        "record start [PATH] | record stop | time | help",
+    )
+    ctl.add_argument("--endpoint", default=None, help="default: [service] control_endpoint")
+    _add_config(ctl)
+
+    keys = sub.add_parser("keys", help="generate CURVE key pairs for [security]")
+    keys.add_argument("folder", type=Path)
+    keys.add_argument("--client", action="append", default=[], help="more client names")
+
+
+def _transport(cfg: Config, config_path: Path | None) -> Transport:
+    """The process's one Transport, with CURVE keys when ``[security] curve`` is on."""
+    from kinectd.transport import CurveKeys, Transport
+
+    sec = cfg.security
+    if not sec.curve:
+        return Transport()
+    base = config_path.parent if config_path is not None else Path.cwd()
+    keys = CurveKeys.from_files(
+        base / sec.server_key, base / sec.client_key, base / sec.authorized_keys
+    )
+    return Transport(keys)
+
+
+def _stop_on_signals() -> threading.Event:
+    """SIGTERM / SIGINT only set this flag; the service loops notice it within a timeout."""
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    return stop
+
+
+def _run(args: argparse.Namespace) -> int:
+    from kinectd.clock import SystemClock
+    from kinectd.services.run import RunOptions, pipeline_children
+    from kinectd.services.supervisor import Supervisor
+
+    dumps: dict[str, Path] = {}
+    for item in args.fakenect:
+        sensor, sep, folder = item.partition("=")
+        if not sep or not sensor or not folder:
+            log.error("--fakenect %r: expected SENSOR=DUMP_FOLDER", item)
+            return 2
+        dumps[sensor] = Path(folder)
+    options = RunOptions(
+        args.config, args.recording, args.fast, args.once, dumps, fusion=not args.no_fusion
+    )
+    children = pipeline_children(_config(args.config), options, os.getpid())
+    stop = _stop_on_signals()
+    Supervisor(children, SystemClock()).run(should_stop=stop.is_set)
+    return 0
+
+
+def _capture(args: argparse.Namespace) -> int:
+    from kinectd.clock import SystemClock
+    from kinectd.config import SensorDriver, capture_endpoint
+    from kinectd.drivers.base import DriverError
+    from kinectd.services.capture import CaptureParams, CaptureService
+    from kinectd.services.drivers import driver_factory, frame_geometry
+    from kinectd.systemd import Notifier, watchdog_interval_s
+
+    if args.parent_pid is not None:
+        from kinectd.services.supervisor import die_with_parent
+
+        die_with_parent(args.parent_pid)
+    cfg = _config(args.config)
+    names = [s.name for s in cfg.sensors]
+    if args.sensor not in names:
+        log.error("sensor %r: not in the config (its sensors: %s)", args.sensor, ", ".join(names))
+        return 2
+    index = names.index(args.sensor)
+    sensor = cfg.sensors[index]
+    endpoint = args.endpoint or capture_endpoint(cfg.sensors, index)
+    stop = _stop_on_signals()
+    if args.fakenect is not None:
+        if not args.fakenect.is_dir():
+            log.error("--fakenect %s: not a folder (expected a fakenect dump)", args.fakenect)
+            return 2
+        # fakenect reads its dump folder from the environment at the first process_events.
+        os.environ["FAKENECT_PATH"] = str(args.fakenect)
+    try:
+        open_driver = driver_factory(
+            cfg.sensors,
+            index,
+            recording=args.recording,
+            fast=args.fast,
+            loop=not args.once,
+            fakenect=args.fakenect is not None,
+        )
+    except DriverError as exc:
+        log.error("%s", exc)
+        return 2
+    transport = _transport(cfg, args.config)
+    try:
+        publisher = transport.publisher(endpoint)
+        log.info("%s: publishing frame.%s on %s", sensor.driver.value, sensor.name, endpoint)
+        params = CaptureParams(
+            watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC")),
+            driver_name=sensor.driver.value,
+            registration_name=sensor.registration.value,
+            serial=sensor.serial,
+        )
+        notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
+        calibration, registration = frame_geometry(sensor)
+        service = CaptureService(
+            sensor.name,
+            calibration,
+            open_driver,
+            publisher,
+            SystemClock(),
+            params,
+            notifier,
+            registration,
+        )
+        service.run(should_stop=stop.is_set)
+        notifier.notify(stopping=1)
+        notifier.close()
+    finally:
+        transport.close()
+    if sensor.driver is SensorDriver.OPENNI2:
+        # OpenNI2 2.2 segfaults in its own exit-time teardown (kinectd.drivers.openni2).
+        logging.shutdown()
+        sys.stdout.flush()
+        os._exit(0)
+    return 0
+
+
+def _record(args: argparse.Namespace) -> int:
+    import time
+
+    from kinectd.clock import SystemClock
+    from kinectd.config import capture_endpoint
+    from kinectd.recording.mcap_file import RecordingWriter
+    from kinectd.services.record import Recorder
+
+    cfg = _config(args.config)
+    endpoints = args.endpoint or [
+        *(capture_endpoint(cfg.sensors, i) for i in range(len(cfg.sensors))),
+        cfg.service.skeleton_endpoint,
+    ]
+    stop = _stop_on_signals()
+    deadline = None if args.seconds is None else time.monotonic() + args.seconds
+    transport = _transport(cfg, args.config)
+    try:
+        subscriber = transport.subscriber(endpoints)
+        with RecordingWriter(
+            args.out, metadata={"generator": f"kinectd {__version__} record"}
+        ) as w:
+            recorder = Recorder(subscriber, w, SystemClock())
+            recorder.run(
+                lambda: stop.is_set() or (deadline is not None and time.monotonic() > deadline)
+            )
+    finally:
+        transport.close()
+    sys.stdout.write(
+        f"{args.out}: {recorder.stats.messages} messages, {recorder.stats.dropped} dropped\n"
+    )
+    return 0
+
+
+def _fusion(args: argparse.Namespace) -> int:
+    from kinectd.clock import SystemClock
+    from kinectd.config import capture_endpoint
+    from kinectd.fusion.fuser import Fuser
+    from kinectd.profile import load_actor_profile, resolve_profile_path
+    from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+    from kinectd.services.record import RecorderProcess
+    from kinectd.systemd import Notifier, watchdog_interval_s
+    from kinectd.vision.faces import HaarFaceDetector
+
+    if args.parent_pid is not None:
+        from kinectd.services.supervisor import die_with_parent
+
+        die_with_parent(args.parent_pid)
+    cfg = _config(args.config)
+    svc = cfg.service
+    names = [s.name for s in cfg.sensors]
+    profile_path = resolve_profile_path(cfg.fusion.bone_lengths.profile, args.config)
+    profile = load_actor_profile(profile_path) if profile_path is not None else None
+    fuser = Fuser(cfg.fusion, face_detector=HaarFaceDetector(), actor_profile_m=profile)
+    params = FusionServiceParams(
+        matcher=matcher_params(names, svc.frame_rate_hz, svc.sync_tolerance_ms, svc.sync_wait_ms),
+        sync_clock=svc.sync_clock,
+        status_period_s=svc.status_period_s,
+        watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC")),
+    )
+    folder = args.recordings or Path(os.environ.get("STATE_DIRECTORY", "."))
+    record_argv = [sys.executable, "-m", "kinectd", "record"]
+    if args.config is not None:
+        record_argv += ["--config", str(args.config)]
+    recorder = RecorderProcess(record_argv, folder, SystemClock())
+    stop = _stop_on_signals()
+    transport = _transport(cfg, args.config)
+    notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
+    try:
+        endpoints = [capture_endpoint(cfg.sensors, i) for i in range(len(names))]
+        inbox = transport.subscriber(endpoints, topics=["frame."])
+        outbox = transport.xpublisher(svc.skeleton_endpoint, hwm=svc.subscriber_hwm)
+        control = transport.replier(svc.control_endpoint)
+        log.info(
+            "fusion: %d sensors -> skeleton.unified on %s, control on %s",
+            len(names),
+            svc.skeleton_endpoint,
+            svc.control_endpoint,
+        )
+        service = FusionService(
+            fuser,
+            params,
+            inbox,
+            outbox,
+            SystemClock(),
+            control=control,
+            recording=recorder,
+            notifier=notifier,
+        )
+        service.run(should_stop=stop.is_set)
+    finally:
+        recorder.close()
+        notifier.close()
+        transport.close()
+    return 0
+
+
+def _listen(args: argparse.Namespace) -> int:
+    import json
+
+    from kinectd.client import Subscriber
+
+    cfg = _config(args.config)
+    endpoint = args.endpoint or cfg.service.skeleton_endpoint
+    stop = _stop_on_signals()
+    count = 0
+    transport = _transport(cfg, args.config)
+    try:
+        subscriber = Subscriber(endpoint, transport=transport)
+        while not stop.is_set() and (args.count is None or count < args.count):
+            message = subscriber.receive(timeout_s=0.5)
+            if message is None:
+                continue
+            line = json.dumps(_skeleton_json(message)) if args.json else _skeleton_line(message)
+            sys.stdout.write(line + "\n")
+            sys.stdout.flush()
+            count += 1
+    finally:
+        transport.close()
+    return 0
+
+
+def _skeleton_json(message: SkeletonMessage) -> dict[str, object]:
+    from kinectd.skeleton.topology import KINECT_V1
+
+    s = message.skeleton
+    return {
+        "seq": message.seq,
+        "latency_ms": message.latency_ns / 1e6,
+        "timestamp_us": s.timestamp_us,
+        "stale": s.stale,
+        "facing": list(s.facing),
+        "joints": KINECT_V1.joints,
+        "positions_m": s.positions_m.round(4).tolist(),
+        "orientations_xyzw": s.orientations_xyzw.round(5).tolist(),
+        "states": s.states.tolist(),
+    }
+
+
+def _skeleton_line(message: SkeletonMessage) -> str:
+    s = message.skeleton
+    head = s.positions_m[3]
+    facing = ",".join(s.facing) or "-"
+    return (
+        f"#{message.seq:6d} latency {message.latency_ns / 1e6:5.1f} ms  "
+        f"sensors {len(message.fused)}  facing {facing:12s}  "
+        f"head ({head[0]:+.2f}, {head[1]:+.2f}, {head[2]:+.2f}) m" + ("  STALE" if s.stale else "")
+    )
+
+
+def _ctl(args: argparse.Namespace) -> int:
+    import json
+
+    from kinectd.client import ControlError, Controller
+
+    cfg = _config(args.config)
+    transport = _transport(cfg, args.config)
+    try:
+        controller = Controller(args.endpoint or cfg.service.control_endpoint, transport=transport)
+        reply = controller.command(" ".join(args.words))
+    except ControlError as exc:
+        log.error("%s", exc)
+        return 1
+    finally:
+        transport.close()
+    sys.stdout.write(json.dumps(reply, indent=2) + "\n")
+    return 0
+
+
+def _keys(args: argparse.Namespace) -> int:
+    import shutil
+
+    from kinectd.transport import generate_keys
+
+    folder: Path = args.folder
+    authorized = folder / "authorized"
+    authorized.mkdir(parents=True, exist_ok=True)
+    generate_keys(folder, "server")
+    for name in ["client", *args.client]:
+        public, _ = generate_keys(folder, name)
+        shutil.copy(public, authorized / public.name)
+    sys.stdout.write(
+        f"{folder}: server.key(_secret), client keys {['client', *args.client]}; "
+        f"their public keys in {authorized}\n"
+        'config.toml: [security] curve = true, server_key = "keys/server.key_secret", '
+        'client_key = "keys/client.key_secret", authorized_keys = "keys/authorized"\n'
+    )
+    return 0
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "capture": _capture,
+    "run": _run,
+    "record": _record,
+    "fusion": _fusion,
+    "listen": _listen,
+    "ctl": _ctl,
+    "keys": _keys,
+}

@@ -1,0 +1,416 @@
+"""The fusion worker (``kinectd fusion``): frames from every sensor -> frame sets -> fused
+skeletons on ``skeleton.unified``, with a control socket and ``status.fusion``.
+
+One loop, no threads: it waits on the inbox (every capture's ``frame.*``), the control
+socket and the XPUB socket's subscription events at once, with a timeout set by the next
+thing due (a matcher deadline, a status message). Each frame is decoded (a bad one is
+dropped and counted by reason), stamped on the chosen sync clock and pushed into the pure
+frame-set matcher; each set it emits is fused at once and published. The XPUB socket's
+high-water mark bounds what a subscriber may queue: a stalled one loses skeletons, the
+pipeline never waits for it.
+
+Under systemd: READY once the sockets are up, WATCHDOG only while frame sets are being
+fused (a rig with every sensor gone stops feeding it), STATUS with each status message.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections import Counter, deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
+
+import numpy as np
+
+from kinectd.clock import Clock
+from kinectd.config import SyncClock
+from kinectd.fusion.fuser import Fuser
+from kinectd.fusion.params import Weights
+from kinectd.protocol.codec import ProtocolError, decode, encode
+from kinectd.protocol.messages import (
+    FRAME_PREFIX,
+    FrameMessage,
+    FusedFrame,
+    SkeletonMessage,
+    encode_skeleton,
+    frame_from_envelope,
+)
+from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
+from kinectd.sync.offsets import ArrivalOffsetTracker
+from kinectd.systemd import Notifier
+from kinectd.transport import Poller, Replier, Subscriber, XPublisher
+from kinectd.validation import ParamError
+
+log = logging.getLogger(__name__)
+
+LATENCY_WINDOW = 900  # the last 30 s of skeletons at 30 Hz
+
+
+@dataclass(frozen=True)
+class FusionServiceParams:
+    matcher: MatcherParams
+    sync_clock: SyncClock = SyncClock.MONOTONIC
+    status_period_s: float = 1.0
+    # Feed systemd's watchdog this often, and only while sets are fused (None: no watchdog).
+    watchdog_interval_s: float | None = None
+    # The pipeline is healthy while a set was fused at most this long ago.
+    healthy_within_s: float = 2.0
+    max_wait_s: float = 0.05  # the loop's longest sleep: control requests are this fast
+
+
+class RecordingControl(Protocol):
+    """Starts and stops a recording of the bus (``kinectd record`` in a child process)."""
+
+    @property
+    def active(self) -> str | None: ...  # the file being written, if any
+
+    def start(self, path: str | None) -> str: ...  # the file it writes
+
+    def stop(self) -> str: ...  # the file it wrote
+
+
+@dataclass
+class _SensorStats:
+    frames: int = 0
+    dropped: int = 0  # gaps in the device's frame counter
+    last_frame_index: int | None = None
+    last_host_ns: int | None = None
+    recent_ns: deque[int] = field(default_factory=lambda: deque(maxlen=120))
+
+    def add(self, frame: FrameMessage, now_ns: int) -> None:
+        self.frames += 1
+        if self.last_frame_index is not None and frame.frame_index > self.last_frame_index:
+            self.dropped += frame.frame_index - self.last_frame_index - 1
+        self.last_frame_index = frame.frame_index
+        self.last_host_ns = now_ns
+        self.recent_ns.append(now_ns)
+
+    def fps(self, now_ns: int) -> float:
+        recent = [t for t in self.recent_ns if now_ns - t <= 1_000_000_000]
+        return float(max(len(recent) - 1, 0)) if len(recent) > 1 else 0.0
+
+
+class LatencyWindow:
+    """The last ``size`` latencies (ns) and their percentiles in milliseconds."""
+
+    def __init__(self, size: int = LATENCY_WINDOW) -> None:
+        self._ns: deque[int] = deque(maxlen=size)
+
+    def add(self, latency_ns: int) -> None:
+        self._ns.append(latency_ns)
+
+    def percentiles_ms(self) -> dict[str, float | None]:
+        if not self._ns:
+            return {"p50": None, "p95": None, "p99": None}
+        values = np.fromiter(self._ns, dtype=np.float64) / 1e6
+        p50, p95, p99 = np.percentile(values, [50, 95, 99])
+        return {
+            "p50": round(float(p50), 3),
+            "p95": round(float(p95), 3),
+            "p99": round(float(p99), 3),
+        }
+
+
+class FusionService:
+    """Runs the fusion worker's loop until ``should_stop()``."""
+
+    def __init__(
+        self,
+        fuser: Fuser,
+        params: FusionServiceParams,
+        inbox: Subscriber,
+        outbox: XPublisher,
+        clock: Clock,
+        *,
+        control: Replier | None = None,
+        recording: RecordingControl | None = None,
+        notifier: Notifier | None = None,
+    ) -> None:
+        self.fuser = fuser
+        self.params = params
+        self._inbox, self._outbox, self._control = inbox, outbox, control
+        self._clock = clock
+        self._recording = recording
+        self._notifier = notifier or Notifier(None)
+        self._matcher: FrameSetMatcher[FrameMessage] = FrameSetMatcher(params.matcher)
+        sensors = params.matcher.sensors
+        self._sensors = {name: _SensorStats() for name in sensors}
+        tolerance_ns = params.matcher.tolerance_ns
+        self._offsets = {
+            name: ArrivalOffsetTracker(drift_limit_ns=tolerance_ns) for name in sensors
+        }
+        self._latency = LatencyWindow()
+        self.bad_messages: Counter[str] = Counter()
+        self.sets_fused = 0
+        self.subscribers = 0
+        self._seq = 0
+        self._last_fused_ns: int | None = None
+        self._next_status_ns = 0
+        self._next_watchdog_ns = 0
+        pollables = [inbox, outbox] + ([control] if control is not None else [])
+        self._poller = Poller(pollables)
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(self, should_stop: Callable[[], bool]) -> None:
+        self._notifier.notify(ready=1, status="fusion: waiting for frames")
+        while not should_stop():
+            self.step()
+        self._notifier.notify(stopping=1)
+
+    def step(self) -> None:
+        """One wait and whatever became due: messages, matcher deadlines, status."""
+        ready = self._poller.wait(self._wait_s())
+        if ready[0]:
+            self._drain_inbox()
+        if ready[1]:
+            self._count_subscribers()
+        if len(ready) > 2 and ready[2]:
+            self._serve_control()
+        now_ns = self._clock.monotonic_ns()
+        for frame_set in self._matcher.poll(self._sync_now_ns(now_ns)):
+            self._fuse(frame_set)
+        if now_ns >= self._next_status_ns:
+            self._publish_status(now_ns)
+        self._feed_watchdog(now_ns)
+
+    def _wait_s(self) -> float:
+        return (
+            self.params.max_wait_s / 5 if self._matcher.pending_frames else self.params.max_wait_s
+        )
+
+    def _drain_inbox(self) -> None:
+        # Everything already queued, so a burst does not wait one loop per frame.
+        for _ in range(256):
+            parts = self._inbox.recv(timeout_s=0.0)
+            if parts is None:
+                return
+            self._on_message(parts)
+
+    def _on_message(self, parts: list[bytes]) -> None:
+        if not parts or not parts[0].startswith(FRAME_PREFIX.encode()):
+            return  # calibration.*, status.*: not the fusion's input
+        try:
+            frame = frame_from_envelope(decode(parts))
+        except ProtocolError as exc:
+            self._bad(exc)
+            return
+        if frame.sensor not in self._sensors:
+            self.bad_messages["unknown sensor"] += 1
+            return
+        now_ns = self._clock.monotonic_ns()
+        self._sensors[frame.sensor].add(frame, now_ns)
+        stamp_ns = self._stamp_ns(frame, now_ns)
+        for frame_set in self._matcher.push(
+            frame.sensor, stamp_ns, frame, self._sync_now_ns(now_ns)
+        ):
+            self._fuse(frame_set)
+
+    def _bad(self, exc: ProtocolError) -> None:
+        reason = str(exc).split(":", 1)[-1].strip()[:80]
+        self.bad_messages[reason] += 1
+        if sum(self.bad_messages.values()) <= 10:  # the first ten in full, then only counts
+            log.warning("dropped a bad message: %s", exc)
+
+    # ------------------------------------------------------------------ clocks
+
+    def _stamp_ns(self, frame: FrameMessage, now_ns: int) -> int:
+        """The frame's time on the sync clock; also tracks its arrival offset."""
+        if self.params.sync_clock is SyncClock.WALL:
+            stamp_ns, received_ns = frame.wall_ts_ns, self._clock.wall_ns()
+        else:
+            stamp_ns, received_ns = frame.host_ts_ns, now_ns
+        tracker = self._offsets[frame.sensor]
+        if tracker.update(received_ns - stamp_ns):
+            log.warning(
+                "%s: clock offset drifted %.1f ms since it was first measured (tolerance %.1f ms)",
+                frame.sensor,
+                tracker.drift_ns / 1e6,
+                self.params.matcher.tolerance_ns / 1e6,
+            )
+        if self.params.sync_clock is SyncClock.ARRIVAL:
+            return stamp_ns + tracker.offset_ns
+        return stamp_ns
+
+    def _sync_now_ns(self, now_ns: int) -> int:
+        """Now on the sync clock (the matcher's deadlines run on it)."""
+        if self.params.sync_clock is SyncClock.WALL:
+            return self._clock.wall_ns()
+        return now_ns
+
+    # ------------------------------------------------------------------ fusing
+
+    def _fuse(self, frame_set: FrameSet[FrameMessage]) -> None:
+        frames = list(frame_set.frames.values())
+        skeleton = self.fuser.step([f.to_sensor_frame() for f in frames])
+        now_ns = self._clock.monotonic_ns()
+        newest_ns = max(frame_set.timestamps_ns.values())
+        latency_ns = max(self._sync_now_ns(now_ns) - newest_ns, 0)
+        fused = tuple(FusedFrame(f.sensor, f.seq, f.host_ts_ns) for f in frames)
+        message = SkeletonMessage("unified", self._seq, now_ns, latency_ns, fused, skeleton)
+        self._outbox.send(encode_skeleton(message))
+        self._seq += 1
+        self.sets_fused += 1
+        self._latency.add(latency_ns)
+        self._last_fused_ns = now_ns
+
+    # ------------------------------------------------------------------ subscribers, status
+
+    def _count_subscribers(self) -> None:
+        for subscribed, _topic in self._outbox.subscription_events():
+            self.subscribers = max(self.subscribers + (1 if subscribed else -1), 0)
+
+    def healthy(self, now_ns: int) -> bool:
+        last = self._last_fused_ns
+        return last is not None and now_ns - last <= self.params.healthy_within_s * 1e9
+
+    def status(self) -> dict[str, Any]:
+        now_ns = self._clock.monotonic_ns()
+        m = self._matcher.stats
+        return {
+            "kind": "status",
+            "component": "fusion",
+            "host_ts_ns": now_ns,
+            "healthy": self.healthy(now_ns),
+            "sets_fused": self.sets_fused,
+            "complete_sets": m.complete_sets,
+            "subscribers": self.subscribers,
+            "latency_ms": self._latency.percentiles_ms(),
+            "sync": {
+                "clock": self.params.sync_clock.value,
+                "frames_matched": m.frames_matched,
+                "dropped_late": m.frames_dropped_late,
+                "dropped_duplicate": m.frames_dropped_duplicate,
+                "dropped_backwards": m.frames_dropped_backwards,
+                "dropped_tolerance": m.frames_dropped_tolerance,
+                "pending": self._matcher.pending_frames,
+            },
+            "sensors": {name: self._sensor_status(name, now_ns) for name in self._sensors},
+            "bad_messages": dict(self.bad_messages),
+            "recording": self._recording.active if self._recording is not None else None,
+            "weights": [
+                self.fuser.params.weights.alpha,
+                self.fuser.params.weights.beta,
+                self.fuser.params.weights.gamma,
+            ],
+        }
+
+    def _sensor_status(self, name: str, now_ns: int) -> dict[str, Any]:
+        s, offset = self._sensors[name], self._offsets[name]
+        return {
+            "fps": s.fps(now_ns),
+            "frames": s.frames,
+            "dropped": s.dropped,
+            "last_seen_s": None if s.last_host_ns is None else (now_ns - s.last_host_ns) / 1e9,
+            "clock_offset_ms": None if offset.samples == 0 else offset.offset_ns / 1e6,
+            "clock_drift_ms": offset.drift_ns / 1e6,
+            "clock_drifted": offset.drifted,
+        }
+
+    def _publish_status(self, now_ns: int) -> None:
+        header = self.status()
+        self._outbox.send(encode("status.fusion", header))
+        live = sum(1 for v in header["sensors"].values() if v["fps"] > 0)
+        p50 = header["latency_ms"]["p50"]
+        self._notifier.notify(
+            status=f"fusion: {live}/{len(self._sensors)} sensors, {self.sets_fused} sets, "
+            f"latency p50 {p50} ms, {header['subscribers']} subscribers"
+        )
+        self._next_status_ns = now_ns + round(self.params.status_period_s * 1e9)
+
+    def _feed_watchdog(self, now_ns: int) -> None:
+        interval = self.params.watchdog_interval_s
+        if interval is None or now_ns < self._next_watchdog_ns or not self.healthy(now_ns):
+            return
+        self._notifier.notify(watchdog=1)
+        self._next_watchdog_ns = now_ns + round(interval * 1e9)
+
+    # ------------------------------------------------------------------ control
+
+    def _serve_control(self) -> None:
+        if self._control is None:
+            return
+        request = self._control.recv(timeout_s=0.0)
+        if request is None:
+            return
+        reply = self.handle_command(request.decode("utf-8", errors="replace"))
+        self._control.reply(json.dumps(reply).encode())
+
+    def handle_command(self, line: str) -> dict[str, Any]:
+        """One control command -> its JSON-able reply (``ok`` always present)."""
+        words = line.split()
+        if not words:
+            return _error("empty command; " + _HELP)
+        handler = _COMMANDS.get(words[0])
+        if handler is None:
+            return _error(f"unknown command {words[0]!r}; {_HELP}")
+        try:
+            return handler(self, words[1:])
+        except (ParamError, ValueError, OSError) as exc:
+            return _error(f"{words[0]}: {exc}")
+
+    def _cmd_status(self, args: list[str]) -> dict[str, Any]:
+        return {"ok": True, "status": self.status()}
+
+    def _cmd_reset_bones(self, args: list[str]) -> dict[str, Any]:
+        self.fuser.reset_bone_lengths()
+        return {"ok": True, "reset": "bone_lengths"}
+
+    def _cmd_weights(self, args: list[str]) -> dict[str, Any]:
+        if len(args) != 3:
+            raise ValueError("expected three numbers: alpha beta gamma")
+        alpha, beta, gamma = (float(a) for a in args)
+        self.fuser.params = replace(self.fuser.params, weights=Weights(alpha, beta, gamma))
+        return {"ok": True, "weights": [alpha, beta, gamma]}
+
+    def _cmd_record(self, args: list[str]) -> dict[str, Any]:
+        if self._recording is None:
+            return _error("record: this fusion worker has no recorder")
+        if args[:1] == ["start"] and len(args) <= 2:
+            return {
+                "ok": True,
+                "recording": self._recording.start(args[1] if len(args) > 1 else None),
+            }
+        if args == ["stop"]:
+            return {"ok": True, "recorded": self._recording.stop()}
+        raise ValueError("expected 'record start [PATH]' or 'record stop'")
+
+    def _cmd_time(self, args: list[str]) -> dict[str, Any]:
+        # Pupil-style time sync: a remote host compares these with its own clocks.
+        return {
+            "ok": True,
+            "monotonic_ns": self._clock.monotonic_ns(),
+            "wall_ns": self._clock.wall_ns(),
+        }
+
+    def _cmd_help(self, args: list[str]) -> dict[str, Any]:
+        return {"ok": True, "help": _HELP}
+
+
+_COMMANDS: dict[str, Callable[[FusionService, list[str]], dict[str, Any]]] = {
+    "status": FusionService._cmd_status,
+    "reset_bones": FusionService._cmd_reset_bones,
+    "weights": FusionService._cmd_weights,
+    "record": FusionService._cmd_record,
+    "time": FusionService._cmd_time,
+    "help": FusionService._cmd_help,
+}
+_HELP = "commands: status, reset_bones, weights A B G, record start [PATH], record stop, time, help"
+
+
+def _error(message: str) -> dict[str, Any]:
+    return {"ok": False, "error": message}
+
+
+def matcher_params(
+    sensors: Sequence[str], frame_rate_hz: float, tolerance_ms: float, wait_ms: float
+) -> MatcherParams:
+    """The matcher's parameters from the ``[service]`` settings."""
+    return MatcherParams(
+        sensors=tuple(sensors),
+        tolerance_ns=round(tolerance_ms * 1e6),
+        wait_budget_ns=round(wait_ms * 1e6),
+        frame_period_ns=round(1e9 / frame_rate_hz),
+    )
