@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from kinectd.config import Config, SensorConfig, SensorDriver, ServiceConfig, load_config
+from kinectd.config import Config, SensorConfig, SensorDriver, load_config
 from kinectd.config_dump import dump_config
 from kinectd.fusion.params import FusionMode
 

@@ -605,7 +605,8 @@ def with_rgb(frames: list[SensorFrame], marked: set[str]) -> list[SensorFrame]:
 
 def test_face_mode_fuses_the_sensors_with_faces() -> None:
     detector = MarkedImageDetector()
-    params = FusionParams(facing=FacingParams(detector=FacingDetector.FACE))
+    # Searched in every frame set: what the misses count is then one per set.
+    params = FusionParams(facing=FacingParams(detector=FacingDetector.FACE, face_period_ms=0.0))
     fuser = Fuser(params, face_detector=detector)
     s = fuser.step(with_rgb(hand_built(), {"k0"}))
     assert s.facing == ("k0",)
@@ -619,6 +620,18 @@ def test_face_mode_fuses_the_sensors_with_faces() -> None:
     s = fuser.step(with_rgb(hand_built(timestamp_us=(misses + 1) * PERIOD_US), set()))
     assert s.flags & SkeletonFlag.GEOMETRIC_FALLBACK
     assert set(s.facing) == {"k0", "k1", "k3"}
+
+
+def test_faces_are_searched_once_per_face_period_and_reused_in_between() -> None:
+    detector = MarkedImageDetector()
+    params = FusionParams(facing=FacingParams(detector=FacingDetector.FACE, face_period_ms=100.0))
+    fuser = Fuser(params, face_detector=detector)
+    for i in range(9):  # 9 sets at 30 fps: 0, 33, ..., 267 ms
+        fuser.step(with_rgb(hand_built(timestamp_us=i * PERIOD_US), {"k0"}))
+    # Each of the 4 sensors is searched at 0, 133 and 267 ms (100 ms apart or more).
+    assert len(detector.searches) == 4 * 3
+    s = fuser.step(with_rgb(hand_built(timestamp_us=9 * PERIOD_US), {"k0"}))
+    assert s.facing == ("k0",)  # the reused results still decide
 
 
 def test_face_search_is_centred_on_the_head_the_sensor_reports() -> None:

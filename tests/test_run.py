@@ -46,7 +46,17 @@ def _setup(tmp_path: Path) -> tuple[Path, Path, str]:
 
 def _start(cfg: Path, dump: Path, log_path: Path) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
-        [sys.executable, "-m", "kinectd", "run", "--config", str(cfg), "--fakenect", f"kin={dump}"],
+        [
+            sys.executable,
+            "-m",
+            "kinectd",
+            "run",
+            "--no-fusion",
+            "--config",
+            str(cfg),
+            "--fakenect",
+            f"kin={dump}",
+        ],
         stderr=log_path.open("wb"),
     )
 
@@ -128,15 +138,28 @@ def test_children_end_when_the_supervisor_is_killed(tmp_path: Path) -> None:
     assert not _wait_gone(pids, timeout_s=10.0)
 
 
-def test_run_starts_one_capture_child_per_sensor_with_its_options() -> None:
+def test_run_starts_a_capture_child_per_sensor_and_the_fusion_worker() -> None:
     from kinectd.config import Config
-    from kinectd.services.run import RunOptions, capture_children
+    from kinectd.services.run import RunOptions, pipeline_children
 
     options = RunOptions(
-        Path("/etc/kinectd/config.toml"), fast=True, fakenect_dumps={"k2": Path("/d")}
+        Path("/etc/kinectd/config.toml"),
+        fast=True,
+        fakenect_dumps={"k2": Path("/d")},
+        epoch_ns=123,
     )
-    children = capture_children(Config(), options, parent_pid=4242)
-    assert [c.name for c in children] == ["capture.k0", "capture.k1", "capture.k2", "capture.k3"]
+    children = pipeline_children(Config(), options, parent_pid=4242)
+    names = [c.name for c in children]
+    assert names == ["capture.k0", "capture.k1", "capture.k2", "capture.k3", "fusion"]
+    assert children[-1].argv[3:] == (
+        "fusion",
+        "--parent-pid",
+        "4242",
+        "--config",
+        "/etc/kinectd/config.toml",
+    )
+    no_fusion = pipeline_children(Config(), RunOptions(fusion=False), parent_pid=1)
+    assert [c.name for c in no_fusion][-1] == "capture.k3"
     argv = children[2].argv
     assert argv[:6] == (sys.executable, "-m", "kinectd", "capture", "--sensor", "k2")
     assert argv[6:] == (
@@ -145,12 +168,14 @@ def test_run_starts_one_capture_child_per_sensor_with_its_options() -> None:
         "--config",
         "/etc/kinectd/config.toml",
         "--fast",
+        "--epoch-ns",
+        "123",
         "--fakenect",
         "/d",
     )
     assert "--fakenect" not in children[0].argv
     with pytest.raises(ValueError, match=r"--fakenect k9=\.\.\.: no such sensor"):
-        capture_children(Config(), RunOptions(fakenect_dumps={"k9": Path("/d")}), 1)
+        pipeline_children(Config(), RunOptions(fakenect_dumps={"k9": Path("/d")}), 1)
 
 
 def test_freenect_sensors_without_a_serial_take_libfreenects_devices_in_order() -> None:

@@ -31,19 +31,29 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser(
-        "demo", help="simulated sensors -> fusion -> live consumer, on this machine"
+        "demo",
+        help="the live pipeline on this machine: simulated sensors replayed by capture "
+        "processes -> fusion worker -> a live subscriber, then an evaluation",
     )
     demo.add_argument(
         "--config", type=Path, default=None, help="config.toml (default: built-in defaults)"
     )
     demo.add_argument("--seconds", type=float, default=8.0, help="length of the run (default 8)")
     demo.add_argument(
-        "--motion", default="walk_circle", help="walk_circle | turn_in_place | punches"
+        "--motion",
+        default="walk_circle",
+        help="walk_circle | turn_in_place | punches | builtin:NAME | FILE.bvh",
     )
     demo.add_argument(
         "--mode", choices=["select", "blend"], default=None, help="override fusion.mode"
     )
     demo.add_argument("--seed", type=int, default=1, help="simulator seed")
+    demo.add_argument(
+        "--out",
+        type=Path,
+        default=Path("kinectd-demo"),
+        help="output folder (default kinectd-demo)",
+    )
 
     check = sub.add_parser("check-config", help="load and validate a config file")
     check.add_argument("path", type=Path, nargs="?", default=None)
@@ -89,6 +99,12 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     sim.add_argument("--start", type=float, default=0.0, help="seconds into a BVH to start at")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     sim.add_argument("--no-rgb", action="store_true", help="leave RGB out (no face detection)")
+    sim.add_argument(
+        "--compression",
+        choices=["zstd", "lz4", "none"],
+        default="zstd",
+        help="chunk compression (lz4: faster to replay live, larger)",
+    )
     _add_config(sim)
 
     fuse = sub.add_parser("fuse", help="fuse a recording offline with the live fusion code")
@@ -180,6 +196,7 @@ def _config(path: Path | None) -> Config:
 
 def _simulate(args: argparse.Namespace) -> int:
     from kinectd.offline.simulate import SimulateRequest, run_simulate
+    from kinectd.recording.mcap_file import Compression
 
     request = SimulateRequest(
         motion=args.motion,
@@ -189,6 +206,7 @@ def _simulate(args: argparse.Namespace) -> int:
         sensors=args.sensors,
         seed=args.seed,
         with_rgb=not args.no_rgb,
+        compression=Compression(args.compression),
     )
     result = run_simulate(request, _config(args.config))
     sys.stdout.write(
@@ -258,9 +276,16 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from kinectd.demo import run_demo
+    from dataclasses import replace
 
-    return run_demo(args.config, args.seconds, args.motion, args.mode, args.seed, sys.stdout)
+    from kinectd.demo import DemoRequest, run_demo
+    from kinectd.fusion.params import FusionMode
+
+    cfg = _config(args.config)
+    if args.mode is not None:
+        cfg = replace(cfg, fusion=replace(cfg.fusion, mode=FusionMode(args.mode)))
+    request = DemoRequest(cfg, args.seconds, args.motion, args.seed, args.out)
+    return run_demo(request, sys.stdout)
 
 
 def _devices(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -25,6 +26,8 @@ if TYPE_CHECKING:
     from kinectd.transport import Transport
 
 log = logging.getLogger("kinectd")
+
+RUN_START_DELAY_S = 3.0  # python + numpy + OpenCV start in ~1.5 s here, 4 at once in ~3 s
 
 
 def _add_config(p: argparse.ArgumentParser) -> None:
@@ -58,6 +61,13 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         metavar="DUMP",
         help="freenect sensors: play a fakenect dump (libfreenect's fakenect-record folder) "
         "through Debian's fakenect build of libfreenect instead of a device",
+    )
+    cap.add_argument(
+        "--epoch-ns",
+        type=int,
+        default=None,
+        help="replay/sim: the host monotonic time (ns) at which the take starts, the same "
+        "for every sensor's process (kinectd run sets it)",
     )
     # Set by `kinectd run`: end this process when that one ends (no orphans).
     cap.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
@@ -93,6 +103,13 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "endpoint and the fusion worker's skeleton endpoint)",
     )
     rec.add_argument("--seconds", type=float, default=None, help="stop after this long")
+    rec.add_argument(
+        "--topic",
+        action="append",
+        default=None,
+        help="record only topics starting with this (repeatable; default everything), "
+        "e.g. --topic skeleton. --topic status. to leave the frames out",
+    )
     _add_config(rec)
 
     fusion = sub.add_parser(
@@ -142,6 +159,14 @@ def _transport(cfg: Config, config_path: Path | None) -> Transport:
     return Transport(keys)
 
 
+def _config_relative(config_path: Path | None, value: str) -> Path | None:
+    """A path from the config, relative to the config file's folder; None for ""."""
+    if not value:
+        return None
+    base = config_path.parent if config_path is not None else Path.cwd()
+    return base / value
+
+
 def _stop_on_signals() -> threading.Event:
     """SIGTERM / SIGINT only set this flag; the service loops notice it within a timeout."""
     stop = threading.Event()
@@ -162,8 +187,17 @@ def _run(args: argparse.Namespace) -> int:
             log.error("--fakenect %r: expected SENSOR=DUMP_FOLDER", item)
             return 2
         dumps[sensor] = Path(folder)
+    # Every replayed or simulated sensor starts its take at the same instant, once all
+    # children have had time to start.
+    epoch_ns = time.monotonic_ns() + round(RUN_START_DELAY_S * 1e9)
     options = RunOptions(
-        args.config, args.recording, args.fast, args.once, dumps, fusion=not args.no_fusion
+        args.config,
+        args.recording,
+        args.fast,
+        args.once,
+        dumps,
+        fusion=not args.no_fusion,
+        epoch_ns=None if args.fast else epoch_ns,
     )
     children = pipeline_children(_config(args.config), options, os.getpid())
     stop = _stop_on_signals()
@@ -202,10 +236,11 @@ def _capture(args: argparse.Namespace) -> int:
         open_driver = driver_factory(
             cfg.sensors,
             index,
-            recording=args.recording,
+            recording=args.recording or _config_relative(args.config, sensor.recording),
             fast=args.fast,
             loop=not args.once,
             fakenect=args.fakenect is not None,
+            epoch_ns=args.epoch_ns,
         )
     except DriverError as exc:
         log.error("%s", exc)
@@ -246,7 +281,6 @@ def _capture(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    import time
 
     from kinectd.clock import SystemClock
     from kinectd.config import capture_endpoint
@@ -262,7 +296,7 @@ def _record(args: argparse.Namespace) -> int:
     deadline = None if args.seconds is None else time.monotonic() + args.seconds
     transport = _transport(cfg, args.config)
     try:
-        subscriber = transport.subscriber(endpoints)
+        subscriber = transport.subscriber(endpoints, topics=args.topic or [""])
         with RecordingWriter(
             args.out, metadata={"generator": f"kinectd {__version__} record"}
         ) as w:
@@ -428,8 +462,9 @@ def _keys(args: argparse.Namespace) -> int:
     sys.stdout.write(
         f"{folder}: server.key(_secret), client keys {['client', *args.client]}; "
         f"their public keys in {authorized}\n"
-        'config.toml: [security] curve = true, server_key = "keys/server.key_secret", '
-        'client_key = "keys/client.key_secret", authorized_keys = "keys/authorized"\n'
+        f'config.toml: [security] curve = true, server_key = "{folder / "server.key_secret"}", '
+        f'client_key = "{folder / "client.key_secret"}", authorized_keys = "{authorized}" '
+        "(paths relative to the config file)\n"
     )
     return 0
 

@@ -349,6 +349,9 @@ class SensorConfig:
     registration: Registration = Registration.NONE
     # ZeroMQ endpoint its capture process binds; "" = tcp://127.0.0.1:(5560 + its index).
     endpoint: str = ""
+    # replay only: the recording it plays (relative to the config file); "" = the one given
+    # on the command line (--recording).
+    recording: str = ""
     # Depth camera -> RGB camera (4 x 4 rows); None = a Kinect v1's typical transform for
     # freenect / openni2 sensors and identity for sim / replay (their RGB is rendered from
     # the depth camera).

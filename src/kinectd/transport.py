@@ -120,6 +120,8 @@ class Transport:
     def xpublisher(self, endpoint: str, hwm: int) -> XPublisher:
         """A publisher that also reports its subscribers' (un)subscriptions."""
         sock = self._socket(zmq.XPUB, server=True)
+        # Report every (un)subscription, not only a topic's first and last.
+        sock.setsockopt(zmq.XPUB_VERBOSER, 1)
         sock.setsockopt(zmq.SNDHWM, hwm)
         sock.setsockopt(zmq.LINGER, PUBLISHER_LINGER_MS)
         sock.bind(endpoint)

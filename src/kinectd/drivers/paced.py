@@ -5,19 +5,35 @@ host stamps, or the simulated ones). Played in real time, item k of a lap is due
 ``start + lap_offset + (t_k - t_0)`` on the injected clock; looped, each lap continues the
 previous one's time line, frame counter and device clock one frame period after its end, so
 a consumer sees one unbroken stream.
+
+With an :class:`Anchor` the time line is shared: stream time ``origin_ns`` is due at clock
+time ``epoch_ns`` in every process given the same anchor (the host's monotonic clock is one
+clock for all its processes), so sensors replayed or simulated by separate capture processes
+stay as simultaneous as they were recorded, whenever each process started. Items already
+more than ``OVERDUE_PERIODS`` frame periods overdue are skipped, as a live sensor's frames
+are lost while nobody reads them (a shorter lag, a busy moment, is caught up).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Generator
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 from kinectd.clock import Clock
 from kinectd.drivers.base import Capabilities, DriverFrame, Pacing
 
 _DEVICE_WRAP = 2**32
+OVERDUE_PERIODS = 3
 
 Lap = Generator[tuple[int, DriverFrame], None, None]
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """Stream time ``origin_ns`` plays at clock time ``epoch_ns``."""
+
+    epoch_ns: int
+    origin_ns: int
 
 
 class PacedStream:
@@ -31,8 +47,11 @@ class PacedStream:
         loop: bool,
         clock: Clock,
         period_ns: int = 33_333_333,
+        anchor: Anchor | None = None,
     ) -> None:
         self._make_lap = make_lap
+        self._anchor = anchor
+        self.skipped = 0  # items dropped for being overdue (anchored streams only)
         self._pacing = pacing
         self._loop = loop
         self._clock = clock
@@ -56,6 +75,11 @@ class PacedStream:
 
     def read(self, timeout_s: float) -> DriverFrame | None:
         item = self._peek()
+        while item is not None and self._overdue(item[0]):
+            self._pending = None
+            self._last = item  # a skipped item still ends its lap: the next one continues it
+            self.skipped += 1
+            item = self._peek()
         if item is None:
             return None
         t_ns, frame = item
@@ -100,10 +124,18 @@ class PacedStream:
         )
         return shifted_ns, out
 
+    def _overdue(self, t_ns: int) -> bool:
+        if self._anchor is None or self._pacing is not Pacing.REALTIME:
+            return False
+        due_ns = self._anchor.epoch_ns + (t_ns - self._anchor.origin_ns)
+        return self._clock.monotonic_ns() - due_ns > OVERDUE_PERIODS * self._period_ns
+
     def _wait_until(self, t_ns: int, timeout_s: float) -> bool:
         """Sleep until the item stamped ``t_ns`` is due; False if that is beyond the timeout."""
         now_ns = self._clock.monotonic_ns()
-        if self._start_ns is None or self._t0_ns is None:
+        if self._anchor is not None:
+            self._start_ns, self._t0_ns = self._anchor.epoch_ns, self._anchor.origin_ns
+        elif self._start_ns is None or self._t0_ns is None:
             self._start_ns, self._t0_ns = now_ns, t_ns
         wait_s = (self._start_ns + (t_ns - self._t0_ns) - now_ns) / 1e9
         if wait_s > timeout_s:
@@ -118,10 +150,16 @@ class PacedDriver:
     ``_lap`` (replay and sim differ only in where their laps come from)."""
 
     def __init__(
-        self, capabilities: Capabilities, *, pacing: Pacing, loop: bool, clock: Clock
+        self,
+        capabilities: Capabilities,
+        *,
+        pacing: Pacing,
+        loop: bool,
+        clock: Clock,
+        anchor: Anchor | None = None,
     ) -> None:
         self._capabilities = capabilities
-        self._stream = PacedStream(self._lap, pacing=pacing, loop=loop, clock=clock)
+        self._stream = PacedStream(self._lap, pacing=pacing, loop=loop, clock=clock, anchor=anchor)
 
     def _lap(self, lap_number: int) -> Lap:
         raise NotImplementedError  # each driver says where its frames come from

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from kinectd.clock import Clock, SystemClock
 from kinectd.drivers.base import Capabilities, DriverError, DriverFrame, Pacing
-from kinectd.drivers.paced import Lap, PacedDriver
+from kinectd.drivers.paced import Anchor, Lap, PacedDriver
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import FRAME_PREFIX, FrameMessage, frame_from_envelope, frame_topic
 from kinectd.recording.mcap_file import read_recording, summarize
@@ -42,7 +42,10 @@ class ReplayDriver(PacedDriver):
         pacing: Pacing = Pacing.REALTIME,
         loop: bool = False,
         clock: Clock | None = None,
+        epoch_ns: int | None = None,
     ) -> None:
+        """``epoch_ns``: the clock time at which the recording's first frame (of any sensor)
+        plays, shared by the processes replaying its other sensors."""
         self._path = path
         self._topic = frame_topic(sensor)
         self.bad_messages = 0
@@ -52,7 +55,16 @@ class ReplayDriver(PacedDriver):
             rgb=first.rgb is not None,
             skeleton=first.joints_m is not None,
         )
-        super().__init__(capabilities, pacing=pacing, loop=loop, clock=clock or SystemClock())
+        anchor = None if epoch_ns is None else Anchor(epoch_ns, self._first_stamp_ns())
+        super().__init__(
+            capabilities, pacing=pacing, loop=loop, clock=clock or SystemClock(), anchor=anchor
+        )
+
+    def _first_stamp_ns(self) -> int:
+        """Log time of the recording's first frame of any sensor: the take's time origin."""
+        for rec in read_recording(self._path, topics=[FRAME_PREFIX]):
+            return rec.log_time_ns
+        return 0
 
     def _first_frame(self) -> FrameMessage:
         for _, msg in self._messages():

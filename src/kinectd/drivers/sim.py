@@ -15,7 +15,7 @@ import numpy as np
 
 from kinectd.clock import Clock, SystemClock
 from kinectd.drivers.base import Capabilities, Pacing
-from kinectd.drivers.paced import Lap, PacedDriver
+from kinectd.drivers.paced import Anchor, Lap, PacedDriver
 from kinectd.drivers.replay import driver_frame
 from kinectd.fusion.types import SensorCalibration
 from kinectd.sim.clocks import random_clock
@@ -40,7 +40,10 @@ class SimDriver(PacedDriver):
         pacing: Pacing = Pacing.REALTIME,
         loop: bool = True,
         clock: Clock | None = None,
+        epoch_ns: int | None = None,
     ) -> None:
+        """``epoch_ns``: the clock time at which the motion starts, shared by the processes
+        simulating the other sensors (None: when this one starts)."""
         self._name = name
         self._calibration = calibration
         self._index = index
@@ -52,6 +55,7 @@ class SimDriver(PacedDriver):
             pacing=pacing,
             loop=loop,
             clock=clock or SystemClock(),
+            anchor=None if epoch_ns is None else Anchor(epoch_ns, 0),
         )
 
     def _lap(self, lap_number: int) -> Lap:

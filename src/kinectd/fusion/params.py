@@ -80,7 +80,7 @@ class FacingParams:
     # Search each sensor's RGB for a face at most this often and reuse the result in
     # between (0 = every frame set). The face test is smoothed over face_miss_frames anyway;
     # every 100 ms cuts the fusion's largest cost by two thirds.
-    face_period_ms: float = 0.0
+    face_period_ms: float = 100.0
     # Face width used to derive the search window and the detector's size bounds.
     face_width_m: float = 0.15
     # Detections narrower than min_size_ratio or wider than max_size_ratio times the

@@ -285,7 +285,10 @@ class _Job:
     ) -> None:
         present = matched.frames
         stamp_ns = max(m.host_ts_ns for m in present)
-        fused = tuple(FusedFrame(m.sensor, m.seq, m.host_ts_ns) for m in present)
+        fused = tuple(
+            FusedFrame(m.sensor, m.seq, m.host_ts_ns, m.frame_index, m.device_ts_us)
+            for m in present
+        )
         for m, truth in zip(present, matched.truths, strict=True):
             self.writer.write(encode_frame(m.without_images()), stamp_ns)
             if truth is not None:

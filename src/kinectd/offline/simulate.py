@@ -7,6 +7,7 @@ parameters in the file's metadata. Seeded: the same arguments give the same mess
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Sequence
@@ -24,7 +25,7 @@ from kinectd.protocol.messages import (
     encode_frame,
     encode_truth,
 )
-from kinectd.recording.mcap_file import RecordingWriter
+from kinectd.recording.mcap_file import Compression, RecordingWriter
 from kinectd.sim.clocks import SensorClock, random_clock
 from kinectd.sim.rig import ring_rig, sensor_names
 from kinectd.sim.session import SessionOptions, simulate_session
@@ -46,6 +47,11 @@ class SimulateRequest:
     seed: int = 0
     with_rgb: bool = True
     with_depth: bool = True
+    # lz4 decompresses ~4x faster than zstd: for recordings replayed live by several processes
+    compression: Compression = Compression.ZSTD
+    # One file per sensor (split_paths) instead of one: a capture process replaying its
+    # sensor then reads only that sensor's frames, not everybody's.
+    split_sensors: bool = False
 
 
 @dataclass(frozen=True)
@@ -63,6 +69,28 @@ def _rig(request: SimulateRequest, cfg: Config) -> tuple[list[SensorCalibration]
 
 def _clocks(names: Sequence[str], rng: np.random.Generator) -> list[SensorClock]:
     return [random_clock(rng) for _ in names]
+
+
+def split_paths(out: Path, names: Sequence[str]) -> dict[str, Path]:
+    """Per-sensor files of a split simulation: ``take.mcap`` -> ``take.k0.mcap``, ..."""
+    return {name: out.with_name(f"{out.stem}.{name}{out.suffix}") for name in names}
+
+
+def _writers(
+    request: SimulateRequest,
+    names: Sequence[str],
+    metadata: dict[str, str],
+    paths: dict[str, Path] | None,
+    files: contextlib.ExitStack,
+) -> dict[str, RecordingWriter]:
+    def open_writer(path: Path) -> RecordingWriter:
+        writer = RecordingWriter(path, metadata=metadata, compression=request.compression)
+        return files.enter_context(writer)
+
+    if paths is None:
+        writer = open_writer(request.out)
+        return dict.fromkeys(names, writer)
+    return {name: open_writer(paths[name]) for name in names}
 
 
 def run_simulate(request: SimulateRequest, cfg: Config) -> SimulateResult:
@@ -89,15 +117,18 @@ def run_simulate(request: SimulateRequest, cfg: Config) -> SimulateResult:
         "seed": str(request.seed),
         "sensors": ",".join(names),
     }
-    count = 0
-    with RecordingWriter(request.out, metadata=metadata) as writer:
+    paths = split_paths(request.out, names) if request.split_sensors else None
+    with contextlib.ExitStack() as files:
+        writers = _writers(request, names, metadata, paths, files)
         for name, calibration in zip(names, rig, strict=True):
             message = CalibrationMessage(name, 0, calibration, registration="none", driver="sim")
-            writer.write(encode_calibration(message), 0)
+            writers[name].write(encode_calibration(message), 0)
+        count = 0
         for capture in simulate_session(
             track.times_s, track.joints_world_m, rig, names, clocks, rng, options
         ):
             stamp_ns = capture.frame.host_ts_ns
+            writer = writers[capture.frame.sensor]
             # Truth first: a reader that fuses a set as soon as its last frame arrives has
             # that frame's truth already.
             writer.write(encode_truth(capture.truth), stamp_ns)

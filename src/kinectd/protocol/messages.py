@@ -387,11 +387,14 @@ def truth_from_envelope(env: Envelope) -> TruthMessage:
 
 @dataclass(frozen=True)
 class FusedFrame:
-    """One capture that went into a fused skeleton."""
+    """One capture that went into a fused skeleton: its sensor, publisher ``seq`` and
+    stamps (``frame_index`` and ``device_ts_us`` -1 when unknown; protocol 1.1 on)."""
 
     sensor: str
     seq: int
     host_ts_ns: int
+    frame_index: int = -1
+    device_ts_us: int = -1
 
 
 @dataclass(frozen=True)
@@ -421,7 +424,9 @@ def encode_skeleton(msg: SkeletonMessage) -> list[bytes]:
         "latency_ns": msg.latency_ns,
         "timestamp_us": s.timestamp_us,
         "topology": TOPOLOGY_KINECT_V1,
-        "fused": [[f.sensor, f.seq, f.host_ts_ns] for f in msg.fused],
+        "fused": [
+            [f.sensor, f.seq, f.host_ts_ns, f.frame_index, f.device_ts_us] for f in msg.fused
+        ],
         "flags": int(s.flags),
         "stale": s.stale,
         "sensors": list(s.sensors),
@@ -452,14 +457,18 @@ def _str_list(env: Envelope, key: str) -> tuple[str, ...]:
 def _fused(env: Envelope) -> tuple[FusedFrame, ...]:
     out = []
     for item in _get(env, "fused", list):
+        # Protocol 1.0 wrote [sensor, seq, host_ts_ns]; 1.1 adds frame_index, device_ts_us.
         if not (
             isinstance(item, list)
-            and len(item) == 3
+            and len(item) in (3, 5)
             and isinstance(item[0], str)
-            and all(isinstance(x, int) for x in item[1:])
+            and all(isinstance(x, int) and not isinstance(x, bool) for x in item[1:])
         ):
-            raise ProtocolError(f"{env.topic}: 'fused' entries must be [sensor, seq, host_ts_ns]")
-        out.append(FusedFrame(item[0], item[1], item[2]))
+            raise ProtocolError(
+                f"{env.topic}: 'fused' entries must be "
+                "[sensor, seq, host_ts_ns, frame_index, device_ts_us]"
+            )
+        out.append(FusedFrame(*item))
     return tuple(out)
 
 

@@ -22,8 +22,12 @@ def driver_factory(
     fast: bool = False,
     loop: bool = True,
     fakenect: bool = False,
+    epoch_ns: int | None = None,
 ) -> Callable[[], Driver]:
     """A function that opens the sensor's driver (called again after each failure).
+
+    ``epoch_ns`` (replay, sim): when the take starts on the host's monotonic clock, shared
+    by every sensor's capture process so that their frames stay simultaneous.
 
     With ``fakenect`` a freenect sensor plays the dump folder the top layer named in
     ``FAKENECT_PATH`` through Debian's fakenect build of libfreenect.
@@ -40,12 +44,19 @@ def driver_factory(
     pacing = Pacing.FAST if fast else Pacing.REALTIME
     if sensor.driver is SensorDriver.SIM:
         return lambda: SimDriver(
-            sensor.name, sensor.calibration(), index=index, pacing=pacing, loop=loop
+            sensor.name,
+            sensor.calibration(),
+            index=index,
+            pacing=pacing,
+            loop=loop,
+            epoch_ns=epoch_ns,
         )
     if sensor.driver is SensorDriver.REPLAY:
         if recording is None:
             raise DriverError(f"sensor {sensor.name!r}: the replay driver needs --recording FILE")
-        return lambda: ReplayDriver(recording, sensor.name, pacing=pacing, loop=loop)
+        return lambda: ReplayDriver(
+            recording, sensor.name, pacing=pacing, loop=loop, epoch_ns=epoch_ns
+        )
     if sensor.driver is SensorDriver.FREENECT:
         registered = sensor.registration is Registration.DEVICE
         device = _unpinned_rank(sensors, index)

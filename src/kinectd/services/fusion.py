@@ -9,8 +9,9 @@ frame-set matcher; each set it emits is fused at once and published. The XPUB so
 high-water mark bounds what a subscriber may queue: a stalled one loses skeletons, the
 pipeline never waits for it.
 
-Under systemd: READY once the sockets are up, WATCHDOG only while frame sets are being
-fused (a rig with every sensor gone stops feeding it), STATUS with each status message.
+Under systemd: READY once the sockets are up, WATCHDOG while the loop runs and is healthy
+(:meth:`FusionService.healthy`: frames coming in but no set coming out is not), STATUS with
+each status message.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ from kinectd.protocol.messages import (
     encode_skeleton,
     frame_from_envelope,
 )
+from kinectd.skeleton.states import TrackingState
+from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
 from kinectd.sync.offsets import ArrivalOffsetTracker
 from kinectd.systemd import Notifier
@@ -144,7 +147,8 @@ class FusionService:
         self._latency = LatencyWindow()
         self.bad_messages: Counter[str] = Counter()
         self.sets_fused = 0
-        self.subscribers = 0
+        # Active topic subscriptions (a subscriber to two prefixes counts twice).
+        self.subscriptions = 0
         self._seq = 0
         self._last_fused_ns: int | None = None
         self._next_status_ns = 0
@@ -200,6 +204,10 @@ class FusionService:
         if frame.sensor not in self._sensors:
             self.bad_messages["unknown sensor"] += 1
             return
+        problem = unusable(frame)
+        if problem is not None:
+            self.bad_messages[problem] += 1
+            return
         now_ns = self._clock.monotonic_ns()
         self._sensors[frame.sensor].add(frame, now_ns)
         stamp_ns = self._stamp_ns(frame, now_ns)
@@ -244,11 +252,25 @@ class FusionService:
 
     def _fuse(self, frame_set: FrameSet[FrameMessage]) -> None:
         frames = list(frame_set.frames.values())
-        skeleton = self.fuser.step([f.to_sensor_frame() for f in frames])
+        # The fusion's timestamps on the sync clock: each frame moved by what the matcher did.
+        sensor_frames = [
+            f.to_sensor_frame(frame_set.timestamps_ns[f.sensor] - f.host_ts_ns) for f in frames
+        ]
+        try:
+            skeleton = self.fuser.step(sensor_frames)
+        except (ValueError, FloatingPointError) as exc:
+            # A set the fusion cannot use is lost, not the worker (logged once per reason).
+            reason = f"fusion failed: {exc}"[:80]
+            if self.bad_messages[reason] == 0:
+                log.error("a frame set could not be fused: %s", exc)
+            self.bad_messages[reason] += 1
+            return
         now_ns = self._clock.monotonic_ns()
         newest_ns = max(frame_set.timestamps_ns.values())
         latency_ns = max(self._sync_now_ns(now_ns) - newest_ns, 0)
-        fused = tuple(FusedFrame(f.sensor, f.seq, f.host_ts_ns) for f in frames)
+        fused = tuple(
+            FusedFrame(f.sensor, f.seq, f.host_ts_ns, f.frame_index, f.device_ts_us) for f in frames
+        )
         message = SkeletonMessage("unified", self._seq, now_ns, latency_ns, fused, skeleton)
         self._outbox.send(encode_skeleton(message))
         self._seq += 1
@@ -260,11 +282,17 @@ class FusionService:
 
     def _count_subscribers(self) -> None:
         for subscribed, _topic in self._outbox.subscription_events():
-            self.subscribers = max(self.subscribers + (1 if subscribed else -1), 0)
+            self.subscriptions = max(self.subscriptions + (1 if subscribed else -1), 0)
 
     def healthy(self, now_ns: int) -> bool:
+        """Fusing, or idle for want of frames (then the capture units' watchdogs are the
+        ones that fire: restarting the fusion worker would not bring a sensor back). Frames
+        coming in with no set coming out is the fusion worker's own failure."""
+        window_ns = self.params.healthy_within_s * 1e9
+        heard = [s.last_host_ns for s in self._sensors.values() if s.last_host_ns is not None]
+        frames_flowing = bool(heard) and now_ns - max(heard) <= window_ns
         last = self._last_fused_ns
-        return last is not None and now_ns - last <= self.params.healthy_within_s * 1e9
+        return not frames_flowing or (last is not None and now_ns - last <= window_ns)
 
     def status(self) -> dict[str, Any]:
         now_ns = self._clock.monotonic_ns()
@@ -276,7 +304,7 @@ class FusionService:
             "healthy": self.healthy(now_ns),
             "sets_fused": self.sets_fused,
             "complete_sets": m.complete_sets,
-            "subscribers": self.subscribers,
+            "subscriptions": self.subscriptions,
             "latency_ms": self._latency.percentiles_ms(),
             "sync": {
                 "clock": self.params.sync_clock.value,
@@ -316,7 +344,7 @@ class FusionService:
         p50 = header["latency_ms"]["p50"]
         self._notifier.notify(
             status=f"fusion: {live}/{len(self._sensors)} sensors, {self.sets_fused} sets, "
-            f"latency p50 {p50} ms, {header['subscribers']} subscribers"
+            f"latency p50 {p50} ms, {header['subscriptions']} subscriptions"
         )
         self._next_status_ns = now_ns + round(self.params.status_period_s * 1e9)
 
@@ -398,6 +426,16 @@ _COMMANDS: dict[str, Callable[[FusionService, list[str]], dict[str, Any]]] = {
     "help": FusionService._cmd_help,
 }
 _HELP = "commands: status, reset_bones, weights A B G, record start [PATH], record stop, time, help"
+
+
+def unusable(frame: FrameMessage) -> str | None:
+    """Why the fusion cannot use a well-formed frame (None if it can)."""
+    j = KINECT_V1.num_joints
+    if frame.joints_m.shape != (j, 3):
+        return f"skeleton of {frame.joints_m.shape[0]} joints, expected {j} (kinect_v1)"
+    if frame.states.size and int(frame.states.max()) > int(TrackingState.TRACKED):
+        return "tracking state above 2"
+    return None
 
 
 def _error(message: str) -> dict[str, Any]:

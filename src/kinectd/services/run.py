@@ -25,6 +25,7 @@ class RunOptions:
     once: bool = False
     fakenect_dumps: Mapping[str, Path] = field(default_factory=dict)  # sensor -> dump folder
     fusion: bool = True  # also run the fusion worker
+    epoch_ns: int | None = None  # replay/sim sensors' shared take start (monotonic ns)
 
 
 def pipeline_children(cfg: Config, options: RunOptions, parent_pid: int) -> list[ChildSpec]:
@@ -54,6 +55,8 @@ def _capture_child(sensor: str, options: RunOptions, parent_pid: int) -> ChildSp
         argv.append("--fast")
     if options.once:
         argv.append("--once")
+    if options.epoch_ns is not None:
+        argv += ["--epoch-ns", str(options.epoch_ns)]
     if sensor in options.fakenect_dumps:
         argv += ["--fakenect", str(options.fakenect_dumps[sensor])]
     return ChildSpec(name=f"capture.{sensor}", argv=tuple(argv))

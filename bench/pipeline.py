@@ -1,0 +1,154 @@
+"""The live pipeline's cost and latency: ``kinectd run`` with N replaying sensors at 30 fps.
+
+For each rig size N (default 4 and 8): simulates a take of N Kinect v1 sensors on a ring
+(640x480 depth + RGB + player mask + skeleton; one lz4 file per sensor), starts
+``kinectd run`` (the supervisor, N capture processes replaying the take in a loop at its
+recorded pace, the fusion worker) over ipc sockets, and subscribes to ``skeleton.unified``
+here. After a warm-up it measures, over ``--seconds``:
+
+- the total CPU of all the pipeline's processes (utime + stime from /proc), in cores;
+- latency: this subscriber's receive time minus the host stamp of the newest capture the
+  skeleton fused (same host, same monotonic clock): capture -> sync -> fusion -> subscriber;
+- skeletons per second, and the share of sets holding every sensor (from ``status``).
+
+Usage: python bench/pipeline.py [--sensors 4 8] [--seconds 20] [--take-seconds 6]
+Prints medians / percentiles with the machine's core count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from kinectd.client import Controller, Subscriber
+from kinectd.config import Config, SensorConfig, SensorDriver
+from kinectd.config_dump import dump_config
+from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
+from kinectd.recording.mcap_file import Compression
+from kinectd.sim.rig import ring_rig, sensor_names
+from kinectd.transport import Transport
+
+WARM_UP_S = 4.0
+
+
+def _rig_config(folder: Path, n: int, recordings: dict[str, Path]) -> Config:
+    names = sensor_names(n)
+    sensors = tuple(
+        SensorConfig(
+            name=name,
+            driver=SensorDriver.REPLAY,
+            world_from_sensor=tuple(tuple(float(x) for x in row) for row in cal.world_from_sensor),  # type: ignore[arg-type]
+            endpoint=f"ipc://{folder}/{name}",
+            recording=str(recordings[name]),
+        )
+        for name, cal in zip(names, ring_rig(n), strict=True)
+    )
+    service = dataclasses.replace(
+        Config().service,
+        skeleton_endpoint=f"ipc://{folder}/skeletons",
+        control_endpoint=f"ipc://{folder}/control",
+    )
+    return dataclasses.replace(Config(), sensors=sensors, service=service)
+
+
+def _tree(pid: int) -> list[int]:
+    out = [pid]
+    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+        out += _tree(int(child))
+    return out
+
+
+def _cpu_s(pids: list[int]) -> float:
+    total = 0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except FileNotFoundError:
+            continue
+        total += int(fields[11]) + int(fields[12])
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, float]:
+    take = folder / f"take{n}.mcap"
+    names = sensor_names(n)
+    request = SimulateRequest(
+        "builtin:walk_circle",
+        take,
+        seconds=take_s,
+        sensors=n,
+        seed=1,
+        compression=Compression.LZ4,
+        split_sensors=True,
+    )
+    run_simulate(request, Config())
+    cfg = _rig_config(folder, n, split_paths(take, names))
+    config_path = folder / f"rig{n}.toml"
+    config_path.write_text(dump_config(cfg))
+    run = subprocess.Popen(
+        [sys.executable, "-m", "kinectd", "run", "--config", str(config_path)],
+        stderr=(folder / f"run{n}.log").open("wb"),
+    )
+    transport = Transport()
+    try:
+        sub = Subscriber(cfg.service.skeleton_endpoint, transport=transport)
+        end_warm = time.monotonic() + WARM_UP_S + 3.0  # + the take's shared start delay
+        while time.monotonic() < end_warm:
+            sub.receive(timeout_s=0.1)
+        pids = _tree(run.pid)
+        cpu0, t0 = _cpu_s(pids), time.monotonic()
+        latencies_ms: list[float] = []
+        end = t0 + seconds
+        while time.monotonic() < end:
+            m = sub.receive(timeout_s=0.1)
+            if m is not None:
+                newest_ns = max(f.host_ts_ns for f in m.fused)
+                latencies_ms.append((time.monotonic_ns() - newest_ns) / 1e6)
+        elapsed = time.monotonic() - t0
+        cores = (_cpu_s(pids) - cpu0) / elapsed
+        status = Controller(cfg.service.control_endpoint, transport=transport).command("status")
+    finally:
+        transport.close()
+        run.send_signal(signal.SIGTERM)
+        run.wait(timeout=30)
+    s = status["status"]
+    lat = np.array(latencies_ms)
+    return {
+        "sensors": n,
+        "cores": cores,
+        "skeletons_per_s": len(lat) / elapsed,
+        "latency_p50_ms": float(np.percentile(lat, 50)),
+        "latency_p99_ms": float(np.percentile(lat, 99)),
+        "complete_share": s["complete_sets"] / max(s["sets_fused"], 1),
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sensors", type=int, nargs="+", default=[4, 8])
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--take-seconds", type=float, default=6.0)
+    args = p.parse_args()
+    print(f"{os.cpu_count()} cores; {args.seconds:g} s measured per rig after a warm-up")
+    with tempfile.TemporaryDirectory(prefix="kinectd-bench-") as tmp:
+        for n in args.sensors:
+            r = _measure(n, Path(tmp), args.take_seconds, args.seconds)
+            print(
+                f"{n} sensors: total CPU {r['cores']:.2f} cores, "
+                f"{r['skeletons_per_s']:.1f} skeletons/s, latency p50 {r['latency_p50_ms']:.1f} ms "
+                f"p99 {r['latency_p99_ms']:.1f} ms, complete sets {100 * r['complete_share']:.0f} %"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,281 @@
+"""The fusion worker over real ZeroMQ sockets (ipc under tmp): frames in, skeletons out,
+bad messages counted, control commands, a stalled subscriber, CURVE authentication.
+
+Frames come from a short simulated recording and are re-stamped on a ManualClock, so frame
+sets and deadlines are deterministic while the sockets are real.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+
+from kinectd.client import ControlError, Controller, Subscriber
+from kinectd.clock import ManualClock
+from kinectd.config import Config
+from kinectd.fusion.fuser import Fuser
+from kinectd.fusion.params import FacingDetector, FusionParams
+from kinectd.offline.simulate import SimulateRequest, run_simulate
+from kinectd.protocol.codec import decode, encode
+from kinectd.protocol.messages import FrameMessage, encode_frame, frame_from_envelope
+from kinectd.recording.mcap_file import read_recording
+from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+from kinectd.transport import CurveKeys, Publisher, Transport, generate_keys
+
+SENSORS = ("k0", "k1", "k2", "k3")
+PERIOD_NS = 33_333_333
+
+
+@pytest.fixture(scope="module")
+def frame_sets(tmp_path_factory: pytest.TempPathFactory) -> list[list[FrameMessage]]:
+    """1.5 s of 4 simulated sensors, grouped by capture order into sets of 4 (no RGB: fast)."""
+    rec = tmp_path_factory.mktemp("fusion") / "take.mcap"
+    run_simulate(
+        SimulateRequest("builtin:walk_circle", rec, seconds=1.5, sensors=4, seed=5, with_rgb=False),
+        Config(),
+    )
+    by_sensor: dict[str, list[FrameMessage]] = {s: [] for s in SENSORS}
+    for r in read_recording(rec, topics=["frame."]):
+        frame = frame_from_envelope(decode(r.parts))
+        by_sensor[frame.sensor].append(frame)
+    count = min(len(v) for v in by_sensor.values())
+    return [[by_sensor[s][i] for s in SENSORS] for i in range(count)]
+
+
+@pytest.fixture
+def transport() -> Iterator[Transport]:
+    t = Transport()
+    yield t
+    t.close()
+
+
+@dataclasses.dataclass
+class Rig:
+    service: FusionService
+    clock: ManualClock
+    frames_out: Publisher
+    skeletons: Subscriber
+    control_endpoint: str
+
+
+def _rig(transport: Transport, tmp_path: Path, *, hwm: int = 30) -> Rig:
+    clock = ManualClock(start_ns=10**12)
+    frames_out = transport.publisher(f"ipc://{tmp_path}/frames")
+    inbox = transport.subscriber([f"ipc://{tmp_path}/frames"], topics=["frame."])
+    outbox = transport.xpublisher(f"ipc://{tmp_path}/skeletons", hwm=hwm)
+    control = transport.replier(f"ipc://{tmp_path}/control")
+    params = FusionParams(
+        facing=dataclasses.replace(FusionParams().facing, detector=FacingDetector.GEOMETRIC)
+    )
+    service = FusionService(
+        Fuser(params),
+        FusionServiceParams(matcher=matcher_params(SENSORS, 30.0, 16.7, 50.0)),
+        inbox,
+        outbox,
+        clock,
+        control=control,
+    )
+    skeletons = Subscriber(f"ipc://{tmp_path}/skeletons", transport=transport)
+    _settle(service)
+    return Rig(service, clock, frames_out, skeletons, f"ipc://{tmp_path}/control")
+
+
+def _settle(service: FusionService, seconds: float = 0.3) -> None:
+    """Let subscriptions reach the publishers (ZeroMQ's slow joiner), serving the loop."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        service.step()
+
+
+def _send_set(rig: Rig, frames: list[FrameMessage], k: int) -> None:
+    """Frame set k, stamped 1 ms apart around k frame periods on the rig's clock."""
+    base_ns = 10**12 + k * PERIOD_NS
+    for i, f in enumerate(frames):
+        stamped = dataclasses.replace(f, host_ts_ns=base_ns + i * 1_000_000, seq=k)
+        rig.frames_out.send(encode_frame(stamped))
+    rig.clock._now_ns = base_ns + 5_000_000  # the last frame arrived 2 ms after its stamp
+
+
+def _serve_until(rig: Rig, done: Any, timeout_s: float = 10.0) -> None:
+    end = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < end:
+        rig.service.step()
+
+
+def test_complete_frame_sets_are_fused_and_published(
+    frame_sets: list[list[FrameMessage]], transport: Transport, tmp_path: Path
+) -> None:
+    rig = _rig(transport, tmp_path)
+    n = 10
+    for k in range(n):
+        _send_set(rig, frame_sets[k], k)
+        _serve_until(rig, lambda k=k: rig.service.sets_fused > k)
+    received = []
+    while (m := rig.skeletons.receive(timeout_s=0.5)) is not None:
+        received.append(m)
+    assert [m.seq for m in received] == list(range(n))
+    first = received[0]
+    assert [f.sensor for f in first.fused] == list(SENSORS)
+    assert [f.frame_index for f in first.fused] == [f.frame_index for f in frame_sets[0]]
+    assert all(m.latency_ns == 2_000_000 for m in received)  # clock now - newest stamp
+    assert np.isfinite(received[-1].skeleton.positions_m).all()
+    status = rig.service.status()
+    assert status["complete_sets"] == n
+    assert status["sensors"]["k2"]["frames"] == n
+    assert status["latency_ms"]["p50"] == pytest.approx(2.0)
+
+
+def test_bad_messages_of_every_kind_are_dropped_and_counted(
+    frame_sets: list[list[FrameMessage]], transport: Transport, tmp_path: Path
+) -> None:
+    rig = _rig(transport, tmp_path)
+    good = encode_frame(frame_sets[0][0])
+    header = msgpack.unpackb(good[1])
+    bad = [
+        [b"frame.k0", b"\xc1 not msgpack"],
+        [b"frame.k0", msgpack.packb({**header, "v": [2, 0]}), *good[2:]],
+        [b"frame.k0", good[1], good[2][:10], *good[3:]],  # short joints buffer
+        [b"frame.k0"],
+        encode_frame(dataclasses.replace(frame_sets[0][0], sensor="k9")),  # not configured
+        encode_frame(
+            dataclasses.replace(
+                frame_sets[0][0],
+                joints_m=np.zeros((25, 3), np.float32),
+                states=np.zeros(25, np.uint8),
+            )
+        ),  # well formed, but a 25-joint skeleton the kinect_v1 fusion cannot use
+        encode("frame.k1", {"sensor": "k1"}),  # header-only, fields missing
+    ]
+    for parts in bad:
+        rig.frames_out.send(parts)
+    _serve_until(rig, lambda: sum(rig.service.bad_messages.values()) >= len(bad))
+    counts = rig.service.bad_messages
+    assert sum(counts.values()) == len(bad), counts
+    assert counts["unknown sensor"] == 1
+    assert any("25 joints" in reason for reason in counts)
+    # ... and the worker goes on fusing.
+    _send_set(rig, frame_sets[1], 1)
+    _serve_until(rig, lambda: rig.service.sets_fused >= 1)
+    assert rig.service.sets_fused == 1
+
+
+def _serve_in_thread(rig: Rig) -> tuple[threading.Thread, threading.Event]:
+    stop = threading.Event()
+    thread = threading.Thread(target=rig.service.run, args=(stop.is_set,))
+    thread.start()
+    return thread, stop
+
+
+def test_control_commands_over_req_rep(
+    frame_sets: list[list[FrameMessage]], transport: Transport, tmp_path: Path
+) -> None:
+    rig = _rig(transport, tmp_path)
+    thread, stop = _serve_in_thread(rig)
+    try:
+        ctl = Controller(rig.control_endpoint, transport=transport)
+        assert ctl.command("weights 0.5 0.3 0.2")["weights"] == [0.5, 0.3, 0.2]
+        assert rig.service.fuser.params.weights.alpha == 0.5
+        status = ctl.command("status")["status"]
+        assert status["weights"] == [0.5, 0.3, 0.2]
+        assert status["component"] == "fusion"
+        assert ctl.command("reset_bones")["ok"] is True
+        assert ctl.command("time")["monotonic_ns"] == rig.clock.monotonic_ns()
+        with pytest.raises(ControlError, match="sum is > 0"):
+            ctl.command("weights 0 0 0")
+        with pytest.raises(ControlError, match="expected three numbers"):
+            ctl.command("weights 1")
+        with pytest.raises(ControlError, match=r"unknown command 'fly'.*commands: status"):
+            ctl.command("fly")
+        with pytest.raises(ControlError, match="no recorder"):
+            ctl.command("record start")
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+
+
+def test_a_control_socket_nobody_serves_times_out(transport: Transport, tmp_path: Path) -> None:
+    ctl = Controller(f"ipc://{tmp_path}/nobody", transport=transport)
+    with pytest.raises(ControlError, match=r"no reply within 0\.3 s"):
+        ctl.command("status", timeout_s=0.3)
+
+
+def test_a_stalled_subscriber_loses_skeletons_and_nobody_waits(
+    frame_sets: list[list[FrameMessage]], transport: Transport, tmp_path: Path
+) -> None:
+    rig = _rig(transport, tmp_path, hwm=5)
+    stalled = transport.subscriber(
+        [f"ipc://{tmp_path}/skeletons"], topics=["skeleton.unified"], hwm=5
+    )
+    _settle(rig.service)
+    n = 300  # far more than the queues and the kernel's socket buffers hold
+    live = []
+    for k in range(n):
+        _send_set(rig, frame_sets[k % len(frame_sets)], k)
+        _serve_until(rig, lambda k=k: rig.service.sets_fused > k)
+        while (m := rig.skeletons.receive(timeout_s=0.0)) is not None:  # a reader keeping up
+            live.append(m.seq)
+    while (m := rig.skeletons.receive(timeout_s=0.2)) is not None:
+        live.append(m.seq)
+    late = []
+    while (parts := stalled.recv(timeout_s=0.2)) is not None:  # reads only now
+        late.append(decode(parts).header["seq"])
+    assert rig.service.sets_fused == n  # the pipeline never waited for the stalled one
+    assert live == list(range(n))
+    # What the stalled one can still get is bounded by the high-water marks (its own and the
+    # publisher's queue for it), not by what was published.
+    assert 0 < len(late) < n
+    assert late == sorted(late)
+
+
+def _curve(tmp_path: Path, authorised: list[str]) -> dict[str, CurveKeys]:
+    keys = tmp_path / "keys"
+    auth = keys / "authorized"
+    auth.mkdir(parents=True)
+    generate_keys(keys, "server")
+    out = {}
+    for name in ("fusion", "engine", "intruder"):
+        public, secret = generate_keys(keys, name)
+        if name in authorised:
+            (auth / public.name).write_bytes(public.read_bytes())
+        out[name] = CurveKeys.from_files(keys / "server.key_secret", secret, auth)
+    return out
+
+
+def test_curve_refuses_a_subscriber_whose_key_is_not_authorised(tmp_path: Path) -> None:
+    keys = _curve(tmp_path, authorised=["engine"])
+    server = Transport(keys["fusion"])
+    engine, intruder, plain = Transport(keys["engine"]), Transport(keys["intruder"]), Transport()
+    try:
+        pub = server.publisher(f"ipc://{tmp_path}/secure")
+        subs = {
+            name: t.subscriber([f"ipc://{tmp_path}/secure"])
+            for name, t in (("engine", engine), ("intruder", intruder), ("plain", plain))
+        }
+        got: dict[str, int] = dict.fromkeys(subs, 0)
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            pub.send(encode("status.test", {"n": 1}))
+            for name, sub in subs.items():
+                while sub.recv(timeout_s=0.01) is not None:
+                    got[name] += 1
+        assert got["engine"] > 10
+        assert got["intruder"] == 0  # a wrong key: the handshake fails, nothing arrives
+        assert got["plain"] == 0  # no CURVE at all: nothing either
+    finally:
+        for t in (server, engine, intruder, plain):
+            t.close()
+
+
+def test_curve_keys_from_missing_files_name_the_file(tmp_path: Path) -> None:
+    from kinectd.transport import CurveKeyError
+
+    with pytest.raises(CurveKeyError, match=r"nope\.key_secret"):
+        CurveKeys.from_files(tmp_path / "nope.key_secret", tmp_path / "c", tmp_path)

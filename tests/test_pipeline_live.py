@@ -1,0 +1,201 @@
+"""The real pipeline as a studio runs it: ``kinectd run`` (supervisor) -> capture processes
+replaying a simulated take -> ``kinectd fusion`` -> subscribers (the Python client, the CLI
+and the Node.js example), over ipc sockets. A capture process is killed with SIGKILL
+mid-run: the supervisor restarts it and the fusion worker takes its frames again."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from kinectd.client import Subscriber
+from kinectd.config import Config, SensorDriver, ServiceConfig
+from kinectd.config_dump import dump_config
+from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
+from kinectd.recording.mcap_file import Compression
+from kinectd.sim.rig import ring_rig
+from kinectd.transport import Transport
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "node"
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Path, str]]:
+    """A running ``kinectd run`` of two looping replay sensors; (config, log, skeletons)."""
+    folder = tmp_path_factory.mktemp("live")
+    take = folder / "take.mcap"
+    run_simulate(
+        SimulateRequest(
+            "builtin:walk_circle",
+            take,
+            seconds=3.0,
+            sensors=2,
+            seed=4,
+            compression=Compression.LZ4,
+            split_sensors=True,
+        ),
+        Config(),
+    )
+    cfg = _config(folder, split_paths(take, ["k0", "k1"]))
+    config_path = folder / "pipeline.toml"
+    config_path.write_text(dump_config(cfg))
+    log_path = folder / "run.log"
+    with log_path.open("wb") as log_file:
+        run = subprocess.Popen(
+            [sys.executable, "-m", "kinectd", "run", "--config", str(config_path)],
+            stderr=log_file,
+        )
+    try:
+        yield config_path, log_path, cfg.service.skeleton_endpoint
+    finally:
+        run.send_signal(signal.SIGTERM)
+        try:
+            code = run.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            raise
+        assert code == 0, log_path.read_text()
+        pids = {int(p) for p in re.findall(r"started \(pid (\d+)", log_path.read_text())}
+        assert all(not Path(f"/proc/{p}").exists() or _zombie(p) for p in pids)
+
+
+def _zombie(pid: int) -> bool:
+    return "\nState:\tZ" in Path(f"/proc/{pid}/status").read_text()
+
+
+def _config(folder: Path, recordings: dict[str, Path]) -> Config:
+    from dataclasses import replace
+
+    from kinectd.config import SensorConfig
+
+    sensors = tuple(
+        SensorConfig(
+            name=name,
+            driver=SensorDriver.REPLAY,
+            world_from_sensor=tuple(tuple(float(x) for x in row) for row in cal.world_from_sensor),  # type: ignore[arg-type]
+            endpoint=f"ipc://{folder}/{name}",
+            recording=str(recordings[name]),
+        )
+        for name, cal in zip(("k0", "k1"), ring_rig(2), strict=True)
+    )
+    service = replace(
+        ServiceConfig(),
+        skeleton_endpoint=f"ipc://{folder}/skeletons",
+        control_endpoint=f"ipc://{folder}/control",
+    )
+    return replace(Config(), sensors=sensors, service=service)
+
+
+def _skeletons(endpoint: str, count: int, timeout_s: float = 60.0) -> list[tuple[int, int]]:
+    """(seq, number of sensors fused) of the next ``count`` skeletons."""
+    transport = Transport()
+    try:
+        sub = Subscriber(endpoint, transport=transport)
+        out: list[tuple[int, int]] = []
+        end = time.monotonic() + timeout_s
+        while len(out) < count and time.monotonic() < end:
+            m = sub.receive(timeout_s=0.5)
+            if m is not None:
+                out.append((m.seq, len(m.fused)))
+        return out
+    finally:
+        transport.close()
+
+
+def test_live_pipeline_fuses_both_sensors(pipeline: tuple[Path, Path, str]) -> None:
+    _, log_path, endpoint = pipeline
+    got = _skeletons(endpoint, 60)
+    assert len(got) == 60, log_path.read_text()
+    seqs = [s for s, _ in got]
+    assert seqs == sorted(seqs)
+    assert sum(1 for _, n in got if n == 2) > 40  # most sets hold both sensors
+
+
+def test_a_killed_capture_process_is_restarted_and_rejoins(
+    pipeline: tuple[Path, Path, str],
+) -> None:
+    _, log_path, endpoint = pipeline
+    _skeletons(endpoint, 10)  # running
+    text = log_path.read_text()
+    pid = int(re.findall(r"capture\.k1: started \(pid (\d+)", text)[-1])
+    subprocess.run(["kill", "-9", str(pid)], check=True)
+    # Sets go on with k0 alone, then k1 is back (restarted after 0.5 s and its start-up).
+    got = _skeletons(endpoint, 300, timeout_s=60.0)
+    counts = [n for _, n in got]
+    assert 1 in counts, "no set without k1 while it was down"
+    first_alone = counts.index(1)
+    assert 2 in counts[first_alone:], "k1 never came back"
+    assert "capture.k1: killed by SIGKILL" in log_path.read_text()
+    restarted = re.findall(r"capture\.k1: started \(pid (\d+), start (\d+)", log_path.read_text())
+    assert restarted[-1][1] == "2"
+
+
+def test_listen_and_ctl_speak_to_the_live_pipeline(pipeline: tuple[Path, Path, str]) -> None:
+    config_path, _, _ = pipeline
+    listen = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "kinectd",
+            "listen",
+            "--config",
+            str(config_path),
+            "--count",
+            "3",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert listen.returncode == 0, listen.stderr
+    lines = [json.loads(line) for line in listen.stdout.splitlines()]
+    assert len(lines) == 3
+    assert len(lines[0]["positions_m"]) == 20
+    assert lines[0]["joints"][0] == "HipCenter"
+    ctl = subprocess.run(
+        [sys.executable, "-m", "kinectd", "ctl", "--config", str(config_path), "status"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert ctl.returncode == 0, ctl.stderr
+    status = json.loads(ctl.stdout)["status"]
+    assert status["sets_fused"] > 0
+    assert set(status["sensors"]) == {"k0", "k1"}
+    assert status["subscriptions"] >= 0
+
+
+@pytest.mark.skipif(
+    not (EXAMPLE / "node_modules" / "zeromq").exists(),
+    reason="the Node example's npm dependencies are not installed (test_node_subscriber installs "
+    "them: npm ci in examples/node)",
+)
+def test_the_node_subscriber_decodes_the_live_pipeline(pipeline: tuple[Path, Path, str]) -> None:
+    _, _, endpoint = pipeline
+    proc = subprocess.run(
+        ["node", str(EXAMPLE / "subscriber.mjs"), "--endpoint", endpoint, "--count", "5", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+    assert len(lines) == 5
+    assert [line["topic"] for line in lines] == ["skeleton.unified"] * 5
+    assert lines[0]["joint_names"][0] == "HipCenter"
+    assert len(lines[0]["positions_m"]) == 20
+    assert set(lines[0]["sensors"]) <= {"k0", "k1"}
+    seqs = [line["seq"] for line in lines]
+    assert seqs == sorted(seqs)
