@@ -107,12 +107,15 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         pids = _tree(run.pid)
         cpu0, t0 = _cpu_s(pids), time.monotonic()
         latencies_ms: list[float] = []
+        complete_ms: list[float] = []  # sets that every sensor completed
         end = t0 + seconds
         while time.monotonic() < end:
             m = sub.receive(timeout_s=0.1)
             if m is not None:
                 newest_ns = max(f.host_ts_ns for f in m.fused)
                 latencies_ms.append((time.monotonic_ns() - newest_ns) / 1e6)
+                if len(m.fused) == n:
+                    complete_ms.append(latencies_ms[-1])
         elapsed = time.monotonic() - t0
         cores = (_cpu_s(pids) - cpu0) / elapsed
         status = Controller(cfg.service.control_endpoint, transport=transport).command("status")
@@ -121,7 +124,7 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         run.send_signal(signal.SIGTERM)
         run.wait(timeout=30)
     s = status["status"]
-    lat = np.array(latencies_ms)
+    lat, lat_complete = np.array(latencies_ms), np.array(complete_ms)
     return {
         "sensors": n,
         "cores": cores,
@@ -129,6 +132,11 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         "latency_p50_ms": float(np.percentile(lat, 50)),
         "latency_p99_ms": float(np.percentile(lat, 99)),
         "complete_share": s["complete_sets"] / max(s["sets_fused"], 1),
+        "published_p50_ms": s["latency_ms"]["p50"],
+        "fuse_p50_ms": s["fuse_ms"]["p50"],
+        "arrival_ms": float(np.median([v["clock_offset_ms"] for v in s["sensors"].values()])),
+        "complete_latency_p50_ms": float(np.percentile(lat_complete, 50)),
+        "complete_latency_p99_ms": float(np.percentile(lat_complete, 99)),
     }
 
 
@@ -145,7 +153,12 @@ def main() -> int:
             print(
                 f"{n} sensors: total CPU {r['cores']:.2f} cores, "
                 f"{r['skeletons_per_s']:.1f} skeletons/s, latency p50 {r['latency_p50_ms']:.1f} ms "
-                f"p99 {r['latency_p99_ms']:.1f} ms, complete sets {100 * r['complete_share']:.0f} %"
+                f"p99 {r['latency_p99_ms']:.1f} ms (complete sets: p50 "
+                f"{r['complete_latency_p50_ms']:.1f} p99 {r['complete_latency_p99_ms']:.1f} ms; "
+                f"at publication p50 {r['published_p50_ms']:.1f} ms, of which fusing "
+                f"{r['fuse_p50_ms']:.1f} ms; frames arrive {r['arrival_ms']:.1f} ms after their "
+                "capture stamp), "
+                f"complete sets {100 * r['complete_share']:.0f} %"
             )
     return 0
 

@@ -626,10 +626,16 @@ def test_faces_are_searched_once_per_face_period_and_reused_in_between() -> None
     detector = MarkedImageDetector()
     params = FusionParams(facing=FacingParams(detector=FacingDetector.FACE, face_period_ms=100.0))
     fuser = Fuser(params, face_detector=detector)
+    per_set = []
     for i in range(9):  # 9 sets at 30 fps: 0, 33, ..., 267 ms
+        before = len(detector.searches)
         fuser.step(with_rgb(hand_built(timestamp_us=i * PERIOD_US), {"k0"}))
-    # Each of the 4 sensors is searched at 0, 133 and 267 ms (100 ms apart or more).
+        per_set.append(len(detector.searches) - before)
+    # Each of the 4 sensors is searched 3 times (100 ms apart or more) ...
     assert len(detector.searches) == 4 * 3
+    # ... and after the first set the searches are spread out, never all in one set.
+    assert per_set[0] == 4
+    assert max(per_set[1:]) <= 2
     s = fuser.step(with_rgb(hand_built(timestamp_us=9 * PERIOD_US), {"k0"}))
     assert s.facing == ("k0",)  # the reused results still decide
 

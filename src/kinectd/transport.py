@@ -201,6 +201,13 @@ class Subscriber(_Endpoint):
             return None
         return self._socket.recv_multipart()
 
+    def recv_views(self, timeout_s: float) -> list[memoryview] | None:
+        """Like :meth:`recv`, without copying: each part a view of ZeroMQ's own buffer (a
+        640x480 depth + RGB frame is ~1.8 MB; copying it costs ~1.4 ms)."""
+        if not self._socket.poll(round(timeout_s * 1000)):
+            return None
+        return [frame.buffer for frame in self._socket.recv_multipart(copy=False)]
+
 
 class Replier(_Endpoint):
     def recv(self, timeout_s: float) -> bytes | None:

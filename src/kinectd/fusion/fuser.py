@@ -202,7 +202,13 @@ class Fuser:
             hit = search is not None and bool(
                 self._face_detector.detect(f.rgb, replace(search, profiles=profiles[i]))
             )
-            self._faces[f.sensor] = (prep.timestamp_us, hit)
+            searched_us = prep.timestamp_us
+            if recent is None:
+                # Back-date each sensor's first search by a different share of the period,
+                # so that the sensors' searches spread over the period instead of all
+                # falling into one frame set (its latency would carry all C of them).
+                searched_us -= period_us * i // len(prep.frames)
+            self._faces[f.sensor] = (searched_us, hit)
             found[f.sensor] = hit
         return found
 

@@ -145,6 +145,7 @@ class FusionService:
             name: ArrivalOffsetTracker(drift_limit_ns=tolerance_ns) for name in sensors
         }
         self._latency = LatencyWindow()
+        self._fuse_cost = LatencyWindow()  # how long Fuser.step took
         self.bad_messages: Counter[str] = Counter()
         self.sets_fused = 0
         # Active topic subscriptions (a subscriber to two prefixes counts twice).
@@ -188,13 +189,13 @@ class FusionService:
     def _drain_inbox(self) -> None:
         # Everything already queued, so a burst does not wait one loop per frame.
         for _ in range(256):
-            parts = self._inbox.recv(timeout_s=0.0)
+            parts = self._inbox.recv_views(timeout_s=0.0)
             if parts is None:
                 return
             self._on_message(parts)
 
-    def _on_message(self, parts: list[bytes]) -> None:
-        if not parts or not parts[0].startswith(FRAME_PREFIX.encode()):
+    def _on_message(self, parts: list[memoryview]) -> None:
+        if not parts or not bytes(parts[0][: len(FRAME_PREFIX)]) == FRAME_PREFIX.encode():
             return  # calibration.*, status.*: not the fusion's input
         try:
             frame = frame_from_envelope(decode(parts))
@@ -256,6 +257,7 @@ class FusionService:
         sensor_frames = [
             f.to_sensor_frame(frame_set.timestamps_ns[f.sensor] - f.host_ts_ns) for f in frames
         ]
+        started_ns = self._clock.monotonic_ns()
         try:
             skeleton = self.fuser.step(sensor_frames)
         except (ValueError, FloatingPointError) as exc:
@@ -266,6 +268,7 @@ class FusionService:
             self.bad_messages[reason] += 1
             return
         now_ns = self._clock.monotonic_ns()
+        self._fuse_cost.add(now_ns - started_ns)
         newest_ns = max(frame_set.timestamps_ns.values())
         latency_ns = max(self._sync_now_ns(now_ns) - newest_ns, 0)
         fused = tuple(
@@ -306,6 +309,7 @@ class FusionService:
             "complete_sets": m.complete_sets,
             "subscriptions": self.subscriptions,
             "latency_ms": self._latency.percentiles_ms(),
+            "fuse_ms": self._fuse_cost.percentiles_ms(),
             "sync": {
                 "clock": self.params.sync_clock.value,
                 "frames_matched": m.frames_matched,
