@@ -587,3 +587,11 @@ def test_huge_declared_shape_is_rejected_without_allocating() -> None:
         tracemalloc.stop()
     assert elapsed < 0.5
     assert peak < 10_000_000  # (2**40 x 3 float64 would be 26 TB)
+
+
+def test_a_version_of_booleans_is_rejected() -> None:
+    parts = encode("status.x", {"n": 1})
+    header = msgpack.unpackb(parts[1])
+    header["v"] = [True, 0]
+    with pytest.raises(ProtocolError, match="'v' must be"):
+        decode([parts[0], msgpack.packb(header)])

@@ -511,8 +511,9 @@ class SecurityConfig:
 
     Paths are relative to the config file. ``server_key``: the certificate every kinectd
     server socket uses (``.key_secret`` on hosts that bind; the public ``.key`` suffices on
-    hosts that only subscribe); ``client_key``: this host's own ``.key_secret``;
-    ``authorized_keys``: the folder of client public keys a server accepts.
+    hosts that only subscribe); ``client_key``: this host's own ``.key_secret`` (every host
+    needs one); ``authorized_keys``: the folder of client public keys a server accepts (read
+    at start-up; only hosts that bind need it).
     """
 
     curve: bool = False

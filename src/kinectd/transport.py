@@ -60,7 +60,8 @@ class CurveKeys:
         client_public, client_secret = _load_certificate(client_key)
         if client_secret is None:
             raise CurveKeyError(f"{client_key}: no secret key (expected a .key_secret certificate)")
-        if not authorized_dir.is_dir():
+        if server_secret is not None and not authorized_dir.is_dir():
+            # Only a host that binds (holds the server's secret) checks clients' keys.
             raise CurveKeyError(f"{authorized_dir}: not a folder of authorised public keys")
         return cls(server_public, server_secret, client_public, client_secret, authorized_dir)
 

@@ -110,7 +110,7 @@ def _unpack_header(topic: str, raw: bytes) -> dict[str, Any]:
     if (
         not isinstance(version, list)
         or len(version) != 2
-        or not all(isinstance(x, int) for x in version)
+        or not all(isinstance(x, int) and not isinstance(x, bool) for x in version)
     ):
         raise ProtocolError(
             f"{topic}: header 'v' must be [major, minor], got {short_repr(version)}"

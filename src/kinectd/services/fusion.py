@@ -195,7 +195,7 @@ class FusionService:
             self._on_message(parts)
 
     def _on_message(self, parts: list[memoryview]) -> None:
-        if not parts or not bytes(parts[0][: len(FRAME_PREFIX)]) == FRAME_PREFIX.encode():
+        if not parts or bytes(parts[0][: len(FRAME_PREFIX)]) != FRAME_PREFIX.encode():
             return  # calibration.*, status.*: not the fusion's input
         try:
             frame = frame_from_envelope(decode(parts))
