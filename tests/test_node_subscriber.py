@@ -36,38 +36,8 @@ pytestmark = pytest.mark.skipif(
     NODE is None or NPM is None,
     reason="needs node and npm on PATH (Debian: apt install nodejs npm)",
 )
-
-
-def _installed_matches_lockfile() -> bool:
-    """Whether examples/node/node_modules holds every package of package-lock.json."""
-    lock = json.loads((EXAMPLE / "package-lock.json").read_text())
-    for path, entry in lock["packages"].items():
-        if not path:  # the project itself
-            continue
-        manifest = EXAMPLE / path / "package.json"
-        if not manifest.is_file():
-            return False
-        if json.loads(manifest.read_text()).get("version") != entry.get("version"):
-            return False
-    return True
-
-
-@pytest.fixture(scope="module")
-def node_example() -> Path:
-    """examples/node with its npm dependencies installed (``npm ci`` unless already there)."""
-    if not _installed_matches_lockfile():
-        proc = subprocess.run(
-            [str(NPM), "ci", "--no-audit", "--no-fund"],
-            cwd=EXAMPLE,
-            capture_output=True,
-            text=True,
-            timeout=50,
-            check=False,
-        )
-        if proc.returncode != 0:
-            pytest.fail(f"npm ci in {EXAMPLE} failed:\n{proc.stdout}\n{proc.stderr}")
-        assert _installed_matches_lockfile()
-    return EXAMPLE
+# The fixture node_example (npm ci in examples/node) is in conftest.py: shared with the
+# live-pipeline test.
 
 
 def _message(seq: int, rng: np.random.Generator) -> SkeletonMessage:

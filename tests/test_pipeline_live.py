@@ -24,8 +24,6 @@ from kinectd.recording.mcap_file import Compression
 from kinectd.sim.rig import ring_rig
 from kinectd.transport import Transport
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "node"
-
 
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Path, str]]:
@@ -176,15 +174,13 @@ def test_listen_and_ctl_speak_to_the_live_pipeline(pipeline: tuple[Path, Path, s
     assert status["subscriptions"] >= 0
 
 
-@pytest.mark.skipif(
-    not (EXAMPLE / "node_modules" / "zeromq").exists(),
-    reason="the Node example's npm dependencies are not installed (test_node_subscriber installs "
-    "them: npm ci in examples/node)",
-)
-def test_the_node_subscriber_decodes_the_live_pipeline(pipeline: tuple[Path, Path, str]) -> None:
+def test_the_node_subscriber_decodes_the_live_pipeline(
+    pipeline: tuple[Path, Path, str], node_example: Path
+) -> None:
     _, _, endpoint = pipeline
+    script = str(node_example / "subscriber.mjs")
     proc = subprocess.run(
-        ["node", str(EXAMPLE / "subscriber.mjs"), "--endpoint", endpoint, "--count", "5", "--json"],
+        ["node", script, "--endpoint", endpoint, "--count", "5", "--json"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -199,3 +195,27 @@ def test_the_node_subscriber_decodes_the_live_pipeline(pipeline: tuple[Path, Pat
     assert set(lines[0]["sensors"]) <= {"k0", "k1"}
     seqs = [line["seq"] for line in lines]
     assert seqs == sorted(seqs)
+
+
+def test_record_start_and_stop_through_the_control_socket(
+    pipeline: tuple[Path, Path, str], tmp_path: Path
+) -> None:
+    from kinectd.client import Controller
+    from kinectd.config import load_config
+    from kinectd.recording.mcap_file import summarize
+
+    config_path, _, _ = pipeline
+    cfg = load_config(config_path)
+    out = tmp_path / "session.mcap"
+    transport = Transport()
+    try:
+        ctl = Controller(cfg.service.control_endpoint, transport=transport)
+        assert ctl.command(f"record start {out}")["recording"] == str(out)
+        assert ctl.command("status")["status"]["recording"] == str(out)
+        time.sleep(3.0)
+        assert ctl.command("record stop")["recorded"] == str(out)
+    finally:
+        transport.close()
+    topics = {t.topic: t.messages for t in summarize(out).topics}
+    assert topics.get("skeleton.unified", 0) > 20, topics  # the bus, written down
+    assert topics.get("frame.k0", 0) > 20
