@@ -23,7 +23,7 @@ from kinectd import __version__
 if TYPE_CHECKING:
     from kinectd.config import Config
     from kinectd.protocol.messages import SkeletonMessage
-    from kinectd.transport import Transport
+    from kinectd.transport import Publisher, Transport
 
 log = logging.getLogger("kinectd")
 
@@ -167,6 +167,23 @@ def _config_relative(config_path: Path | None, value: str) -> Path | None:
     return base / value
 
 
+def _log_to_bus(publisher: Publisher, component: str) -> None:
+    """Warnings and errors of this process also go out as ``log.<component>`` (until
+    :func:`_stop_logging_to_bus`, before the socket closes)."""
+    from kinectd.clock import SystemClock
+    from kinectd.services.buslog import BusLogHandler
+
+    logging.getLogger().addHandler(BusLogHandler(publisher, component, SystemClock()))
+
+
+def _stop_logging_to_bus() -> None:
+    from kinectd.services.buslog import BusLogHandler
+
+    root = logging.getLogger()
+    for handler in [h for h in root.handlers if isinstance(h, BusLogHandler)]:
+        root.removeHandler(handler)
+
+
 def _stop_on_signals() -> threading.Event:
     """SIGTERM / SIGINT only set this flag; the service loops notice it within a timeout."""
     stop = threading.Event()
@@ -248,6 +265,7 @@ def _capture(args: argparse.Namespace) -> int:
     transport = _transport(cfg, args.config)
     try:
         publisher = transport.publisher(endpoint)
+        _log_to_bus(publisher, f"capture.{sensor.name}")
         log.info("%s: publishing frame.%s on %s", sensor.driver.value, sensor.name, endpoint)
         params = CaptureParams(
             watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC")),
@@ -271,6 +289,7 @@ def _capture(args: argparse.Namespace) -> int:
         notifier.notify(stopping=1)
         notifier.close()
     finally:
+        _stop_logging_to_bus()
         transport.close()
     if sensor.driver is SensorDriver.OPENNI2:
         # OpenNI2 2.2 segfaults in its own exit-time teardown (kinectd.drivers.openni2).
@@ -350,6 +369,7 @@ def _fusion(args: argparse.Namespace) -> int:
         endpoints = [capture_endpoint(cfg.sensors, i) for i in range(len(names))]
         inbox = transport.subscriber(endpoints, topics=["frame."])
         outbox = transport.xpublisher(svc.skeleton_endpoint, hwm=svc.subscriber_hwm)
+        _log_to_bus(outbox, "fusion")
         control = transport.replier(svc.control_endpoint)
         log.info(
             "fusion: %d sensors -> skeleton.unified on %s, control on %s",
@@ -369,6 +389,7 @@ def _fusion(args: argparse.Namespace) -> int:
         )
         service.run(should_stop=stop.is_set)
     finally:
+        _stop_logging_to_bus()
         recorder.close()
         notifier.close()
         transport.close()

@@ -179,9 +179,16 @@ class _Endpoint:
         return bool(self._socket.poll(round(timeout_s * 1000)))
 
 
+class TransportError(RuntimeError):
+    """A socket operation failed (e.g. sending on a closed socket)."""
+
+
 class Publisher(_Endpoint):
     def send(self, parts: Sequence[Part]) -> None:
-        self._socket.send_multipart(list(parts), copy=False)
+        try:
+            self._socket.send_multipart(list(parts), copy=False)
+        except zmq.ZMQError as exc:
+            raise TransportError(f"send failed: {exc}") from exc
 
 
 class XPublisher(Publisher):
