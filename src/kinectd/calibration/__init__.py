@@ -1,0 +1,1 @@
+"""Extrinsic calibration: the sensors' poses in one world frame."""
