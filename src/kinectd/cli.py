@@ -125,6 +125,18 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
 
+    cal = sub.add_parser("calibrate", help="the sensors' poses from a recording")
+    cal_sub = cal.add_subparsers(dest="method", required=True)
+    skel = cal_sub.add_parser(
+        "skeleton", help="from someone walking around the space (no board needed)"
+    )
+    skel.add_argument("recording", type=Path)
+    skel.add_argument("--out", type=Path, required=True, help="the calibrated config to write")
+    skel.add_argument(
+        "--max-residual-mm", type=float, default=60.0, help="warn above this (default 60)"
+    )
+    _add_config(skel)
+
     tune = sub.add_parser("tune", help="grid search of the fusion weights over recordings")
     tune.add_argument("recordings", type=Path, nargs="+")
     tune.add_argument("--step", type=float, default=0.1, help="weight grid step, 1/n (default 0.1)")
@@ -255,6 +267,30 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate(args: argparse.Namespace) -> int:
+    from kinectd.calibration.skeleton import CalibrationError
+    from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
+
+    request = CalibrateRequest(args.recording, args.out, max_residual_mm=args.max_residual_mm)
+    try:
+        result = run_calibrate(request, _config(args.config))
+    except CalibrationError as exc:
+        log.error("no calibration written: %s", exc)
+        return 1
+    for name, pose in result.poses.items():
+        against = pose.fitted_against or "(reference, kept)"
+        sys.stdout.write(
+            f"{name}: against {against}, residual {pose.residual_m * 1000:.0f} mm over "
+            f"{pose.supporting_sets} frame sets\n"
+        )
+    warnings = result.warnings(args.max_residual_mm)
+    for line in warnings:
+        log.warning("%s", line)
+    verdict = "check the warnings" if warnings else "ok"
+    sys.stdout.write(f"{args.out}: written from {result.frame_sets} frame sets; {verdict}\n")
+    return 0
+
+
 def _tune(args: argparse.Namespace) -> int:
     from kinectd.fusion.params import FusionMode, TemporalReference
     from kinectd.offline.tune import format_results, grid, run_tune, write_results
@@ -326,6 +362,7 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "fuse": _fuse,
     "evaluate": _evaluate,
     "tune": _tune,
+    "calibrate": _calibrate,
     "info": _info,
     "devices": _devices,
     **cli_live.COMMANDS,
