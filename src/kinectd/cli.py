@@ -125,6 +125,11 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
 
+    imp = sub.add_parser("import", help="skeleton recordings made elsewhere -> a kinectd recording")
+    imp.add_argument("format", choices=["nw-ucla", "csv"], help="the input's format")
+    imp.add_argument("files", type=Path, nargs="+", help="nw-ucla: one JSON per view of a take")
+    imp.add_argument("--out", type=Path, required=True, help="the recording to write (.mcap)")
+
     cal = sub.add_parser("calibrate", help="the sensors' poses from a recording")
     cal_sub = cal.add_subparsers(dest="method", required=True)
     skel = cal_sub.add_parser(
@@ -267,6 +272,28 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _import(args: argparse.Namespace) -> int:
+    from kinectd.offline.importers import TakeImportError, load_csv, load_nw_ucla, write_take
+
+    try:
+        if args.format == "nw-ucla":
+            take = load_nw_ucla(args.files)
+        elif len(args.files) == 1:
+            take = load_csv(args.files[0])
+        else:
+            log.error("csv: one file (it holds every sensor)")
+            return 2
+    except TakeImportError as exc:
+        log.error("nothing written: %s", exc)
+        return 1
+    frames = write_take(take, args.out)
+    sys.stdout.write(
+        f"{args.out}: {frames} frames of {len(take.sensors)} sensors "
+        f"({', '.join(take.sensors)}) from {take.source}; {take.alignment}\n"
+    )
+    return 0
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     from kinectd.calibration.skeleton import CalibrationError
     from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
@@ -363,6 +390,7 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "evaluate": _evaluate,
     "tune": _tune,
     "calibrate": _calibrate,
+    "import": _import,
     "info": _info,
     "devices": _devices,
     **cli_live.COMMANDS,
