@@ -141,6 +141,25 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "--max-residual-mm", type=float, default=60.0, help="warn above this (default 60)"
     )
     _add_config(skel)
+    board = cal_sub.add_parser("board", help="from a ChArUco board held in front of the sensors")
+    board.add_argument("recording", type=Path, nargs="?", default=None)
+    board.add_argument("--out", type=Path, default=None, help="the calibrated config to write")
+    board.add_argument(
+        "--print",
+        type=Path,
+        default=None,
+        dest="print_to",
+        metavar="PNG",
+        help="write the printable board (5 x 4 squares of 20 cm: an A0 poster) and stop",
+    )
+    board.add_argument("--px-per-m", type=float, default=2000.0, help="print resolution")
+    board.add_argument(
+        "--max-residual-mm", type=float, default=5.0, help="warn above this (default 5)"
+    )
+    board.add_argument(
+        "--every", type=int, default=15, help="use every n-th frame set (default 15)"
+    )
+    _add_config(board)
 
     tune = sub.add_parser("tune", help="grid search of the fusion weights over recordings")
     tune.add_argument("recordings", type=Path, nargs="+")
@@ -272,6 +291,44 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate_board(args: argparse.Namespace) -> int:
+    from kinectd.calibration.skeleton import CalibrationError
+    from kinectd.offline.calibrate import BoardRequest, run_calibrate_board
+    from kinectd.vision.charuco import BoardSpec, board_image
+
+    if args.print_to is not None:
+        from PIL import Image
+
+        spec = BoardSpec()
+        Image.fromarray(board_image(spec, args.px_per_m)).save(args.print_to)
+        w_m, h_m = spec.size_m
+        sys.stdout.write(
+            f"{args.print_to}: print at {w_m:g} x {h_m:g} m ({spec.squares_x} x "
+            f"{spec.squares_y} squares of {spec.square_m * 100:g} cm, {spec.dictionary}), flat\n"
+        )
+        return 0
+    if args.recording is None or args.out is None:
+        log.error("calibrate board: give RECORDING and --out CONFIG (or --print PNG)")
+        return 2
+    request = BoardRequest(
+        args.recording, args.out, max_residual_mm=args.max_residual_mm, every=args.every
+    )
+    try:
+        result = run_calibrate_board(request, _config(args.config))
+    except CalibrationError as exc:
+        log.error("no calibration written: %s", exc)
+        return 1
+    cal = result.calibration
+    for name, px, mm, n in zip(result.names, cal.rms_px, cal.rms_mm, cal.observations, strict=True):
+        sys.stdout.write(f"{name}: {n} board views, residual {px:.2f} px = {mm:.1f} mm\n")
+    warnings = result.warnings(args.max_residual_mm)
+    for line in warnings:
+        log.warning("%s", line)
+    verdict = "check the warnings" if warnings else "ok"
+    sys.stdout.write(f"{args.out}: written from {result.placements} placements; {verdict}\n")
+    return 0
+
+
 def _import(args: argparse.Namespace) -> int:
     from kinectd.offline.importers import TakeImportError, load_csv, load_nw_ucla, write_take
 
@@ -295,6 +352,8 @@ def _import(args: argparse.Namespace) -> int:
 
 
 def _calibrate(args: argparse.Namespace) -> int:
+    if args.method == "board":
+        return _calibrate_board(args)
     from kinectd.calibration.skeleton import CalibrationError
     from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
 

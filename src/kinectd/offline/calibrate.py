@@ -1,4 +1,9 @@
-"""``kinectd calibrate skeleton``: a recording of someone walking around -> the sensors' poses.
+"""``kinectd calibrate skeleton | board``: a recording -> the sensors' poses, as a config.
+
+``board``: a ChArUco board held in front of the sensors (:mod:`kinectd.calibration.board`);
+every ``every``-th frame set is a placement, detected in each sensor's RGB.
+
+``skeleton``: someone walking around.
 
 The recording's frames are matched into frame sets (as ``kinectd fuse`` does), the skeletons
 of the sets every sensor took part in go to :func:`~kinectd.calibration.skeleton.calibrate_rig`
@@ -17,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.calibration.board import BoardCalibration, BoardObservation, calibrate_board
 from kinectd.calibration.skeleton import (
     CalibrationError,
     SensorPose,
@@ -25,7 +31,9 @@ from kinectd.calibration.skeleton import (
 )
 from kinectd.config import Config, Matrix4
 from kinectd.config_dump import dump_config
+from kinectd.geometry.camera import Intrinsics, invert_rigid
 from kinectd.offline.fuse import matched_sets
+from kinectd.vision.charuco import BoardSpec, board_corners_m, board_pose, detect_board
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -103,3 +111,80 @@ def _rows(m: FloatArray) -> Matrix4:
         (r[2][0], r[2][1], r[2][2], r[2][3]),
         (r[3][0], r[3][1], r[3][2], r[3][3]),
     )
+
+
+@dataclass(frozen=True)
+class BoardRequest:
+    recording: Path
+    out: Path
+    spec: BoardSpec = dataclasses.field(default_factory=BoardSpec)
+    max_residual_mm: float = 5.0
+    every: int = 15  # use every n-th frame set (the board is held still for a while)
+    fps: float = 30.0
+
+
+@dataclass(frozen=True)
+class BoardResult:
+    calibration: BoardCalibration
+    placements: int
+    names: list[str]
+
+    def warnings(self, max_residual_mm: float) -> list[str]:
+        return [
+            f"{name}: residual {mm:.1f} mm > {max_residual_mm:.1f} mm"
+            for name, mm in zip(self.names, self.calibration.rms_mm, strict=True)
+            if mm > max_residual_mm
+        ]
+
+
+def board_observations(
+    recording: Path, names: list[str], request: BoardRequest
+) -> tuple[list[BoardObservation], list[Intrinsics], int]:
+    """Board detections in every ``every``-th frame set's RGB images; each set is a placement."""
+    observations: list[BoardObservation] = []
+    intrinsics: dict[str, Intrinsics] = {}
+    placements = 0
+    for k, matched in enumerate(matched_sets(recording, names, request.fps)):
+        if k % request.every:
+            continue
+        found = False
+        for frame in matched.frames:
+            intrinsics.setdefault(frame.sensor, frame.calibration.rgb)
+            if frame.rgb is None:
+                continue
+            view = detect_board(frame.rgb, request.spec)
+            pose = None if view is None else board_pose(view, request.spec, frame.calibration.rgb)
+            if view is not None and pose is not None:
+                c = names.index(frame.sensor)
+                observations.append(BoardObservation(c, k, view.ids, view.corners_px, pose))
+                found = True
+        placements += int(found)
+    missing = [n for n in names if n not in intrinsics]
+    if missing:
+        raise CalibrationError(f"{recording}: no frames of {', '.join(missing)}")
+    return observations, [intrinsics[n] for n in names], placements
+
+
+def run_calibrate_board(request: BoardRequest, cfg: Config) -> BoardResult:
+    """Calibrate from the board in ``request.recording``'s RGB; write ``request.out``."""
+    names = [s.name for s in cfg.sensors]
+    observations, intrinsics, placements = board_observations(request.recording, names, request)
+    calibrations = [s.calibration() for s in cfg.sensors]
+    reference = calibrations[0].world_from_sensor @ invert_rigid(calibrations[0].rgb_from_depth)
+    result = calibrate_board(
+        observations, intrinsics, board_corners_m(request.spec), reference, names
+    )
+    sensors = tuple(
+        dataclasses.replace(
+            s,
+            position_m=None,
+            target_m=None,
+            # The board gives the RGB camera's pose; the sensor frame is the depth camera's.
+            world_from_sensor=_rows(world_from_rgb @ cal.rgb_from_depth),
+        )
+        for s, cal, world_from_rgb in zip(
+            cfg.sensors, calibrations, result.world_from_camera, strict=True
+        )
+    )
+    request.out.write_text(dump_config(dataclasses.replace(cfg, sensors=sensors)))
+    return BoardResult(result, placements, names)
