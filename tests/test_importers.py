@@ -142,3 +142,60 @@ def test_a_real_nw_ucla_take_imports_with_its_frame_counts(tmp_path: Path) -> No
     frames = _frames(out)
     counts = {s: len(v) for s, v in frames.items()}
     assert counts == {"v01": 141, "v02": 43, "v03": 31}
+
+
+def _ntu_file(path: Path, frames: list[list[tuple[str, np.ndarray, np.ndarray]]]) -> Path:
+    """A .skeleton file in NTU RGB+D's layout: per frame the bodies, per body 25 joints."""
+    lines = [str(len(frames))]
+    for bodies in frames:
+        lines.append(str(len(bodies)))
+        for body_id, joints, states in bodies:
+            lines.append(f"{body_id} 0 1 1 1 1 0 0.01 -0.02 2")
+            lines.append("25")
+            for (x, y, z), state in zip(joints, states, strict=True):
+                lines.append(f"{x} {y} {z} 250.1 200.2 960.3 540.4 1 0 0 0 {state}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_ntu_cameras_become_kinect_v1_frames_following_one_body(tmp_path: Path) -> None:
+    from kinectd.offline.importers import load_ntu
+
+    rng = np.random.default_rng(5)
+    actor = [rng.normal(size=(25, 3)).round(5) for _ in range(3)]
+    stranger = rng.normal(size=(25, 3)).round(5)
+    tracked = np.full(25, 2)
+    frames = [
+        [("72057594037931101", actor[0], tracked)],
+        [("72057594037931999", stranger, tracked), ("72057594037931101", actor[1], tracked)],
+        [("72057594037931101", actor[2], np.where(np.arange(25) == 3, 1, 2))],
+    ]
+    c1 = _ntu_file(tmp_path / "S001C001P001R001A001.skeleton", frames)
+    c2 = _ntu_file(tmp_path / "S001C002P001R001A001.skeleton", frames[:2])
+    take = load_ntu([c1, c2])
+    assert list(take.sensors) == ["C001", "C002"]
+    track = take.sensors["C001"]
+    assert len(track.times_ns) == 3
+    # Kinect v2 SpineBase / Head are v1 HipCenter / Head; the followed body, not the stranger.
+    np.testing.assert_allclose(track.joints_m[1, 0], actor[1][0])
+    np.testing.assert_allclose(track.joints_m[1, 3], actor[1][3])
+    assert track.states[2, 3] == 1  # the v2 head's state carried over
+    assert "C001 3, C002 2" in take.alignment
+    write_take(take, tmp_path / "ntu.mcap")
+    assert sorted(_frames(tmp_path / "ntu.mcap")) == ["C001", "C002"]
+
+
+def test_ntu_errors_name_the_file_and_line(tmp_path: Path) -> None:
+    from kinectd.offline.importers import load_ntu
+
+    bad = tmp_path / "S001C001P001R001A001.skeleton"
+    bad.write_text("1\n1\n7 0 1 1 1 1 0 0.0 0.0 2\n20\n")
+    with pytest.raises(TakeImportError, match=r"A001\.skeleton:4: 20 joints, expected 25"):
+        load_ntu([bad])
+    bad.write_text("2\n0\n")
+    with pytest.raises(TakeImportError, match="ends early, expected a body count"):
+        load_ntu([bad])
+    other = tmp_path / "S001C002P001R002A001.skeleton"
+    other.write_text("0\n")
+    with pytest.raises(TakeImportError, match="files of different takes"):
+        load_ntu([bad, other])

@@ -126,8 +126,10 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
 
     imp = sub.add_parser("import", help="skeleton recordings made elsewhere -> a kinectd recording")
-    imp.add_argument("format", choices=["nw-ucla", "csv"], help="the input's format")
-    imp.add_argument("files", type=Path, nargs="+", help="nw-ucla: one JSON per view of a take")
+    imp.add_argument("format", choices=["nw-ucla", "ntu", "csv"], help="the input's format")
+    imp.add_argument(
+        "files", type=Path, nargs="+", help="nw-ucla / ntu: one file per sensor of a take"
+    )
     imp.add_argument("--out", type=Path, required=True, help="the recording to write (.mcap)")
 
     cal = sub.add_parser("calibrate", help="the sensors' poses from a recording")
@@ -330,11 +332,19 @@ def _calibrate_board(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from kinectd.offline.importers import TakeImportError, load_csv, load_nw_ucla, write_take
+    from kinectd.offline.importers import (
+        TakeImportError,
+        load_csv,
+        load_ntu,
+        load_nw_ucla,
+        write_take,
+    )
 
     try:
         if args.format == "nw-ucla":
             take = load_nw_ucla(args.files)
+        elif args.format == "ntu":
+            take = load_ntu(args.files)
         elif len(args.files) == 1:
             take = load_csv(args.files[0])
         else:

@@ -10,6 +10,14 @@ Formats:
   same interval, at 30 fps for the longest one, so view c's frame i is stamped
   ``i * T_max / T_c`` frame periods; every joint is marked tracked. The recording's metadata
   says so (``alignment``).
+- ``ntu``: NTU RGB+D ``.skeleton`` text files (Kinect v2, 25 joints with tracking states),
+  one file per camera of a take (``SsssCcccPpppRrrrAaaa.skeleton``). Per frame: the body
+  count, then per body a line of 10 values (id, 6 flags, lean x y, tracking state), the
+  joint count, and a line per joint of 12 values (x y z in camera space, depth and colour
+  pixels, orientation w x y z, tracking state). The body kept is the one tracked in the
+  previous frame, else the first; joints are mapped onto Kinect v1
+  (``kinectd.skeleton.mapping``). No timestamps: the cameras recorded together at 30 fps,
+  frame i of each is stamped i periods (the metadata says so).
 - ``csv``: a documented plain table any tool can write: a header line
   ``time_s,sensor,joint,x_m,y_m,z_m,state``, then one row per joint and frame (``joint`` a
   Kinect v1 joint name, coordinates in the sensor's skeleton space, ``state`` 0/1/2). Rows
@@ -41,13 +49,16 @@ from kinectd.protocol.messages import (
     encode_frame,
 )
 from kinectd.recording.mcap_file import RecordingWriter
+from kinectd.skeleton.mapping import mapping_to_kinect_v1, to_kinect_v1
 from kinectd.skeleton.states import TrackingState
+from kinectd.skeleton.topologies import KINECT_V2
 from kinectd.skeleton.topology import KINECT_V1
 
 FloatArray = npt.NDArray[np.float64]
 
 FRAME_PERIOD_NS = 33_333_333
 _NW_UCLA_NAME = re.compile(r"(a\d+_s\d+_e\d+)_(v\d+)\.json")
+_NTU_NAME = re.compile(r"(S\d{3})(C\d{3})(P\d{3}R\d{3}A\d{3})\.skeleton")
 CSV_COLUMNS = ("time_s", "sensor", "joint", "x_m", "y_m", "z_m", "state")
 
 
@@ -112,6 +123,103 @@ def _nw_ucla_skeletons(path: Path) -> FloatArray:
     if out.ndim != 3 or out.shape[1:] != (j, 3) or len(out) == 0:
         raise TakeImportError(f"{path}: 'skeletons' must be a non-empty list of {j} x 3 joints")
     return out
+
+
+def load_ntu(paths: Sequence[Path]) -> ImportedTake:
+    """The cameras of one NTU RGB+D take (one ``.skeleton`` file per camera)."""
+    takes: dict[str, list[tuple[str, Path]]] = {}
+    for path in paths:
+        m = _NTU_NAME.fullmatch(path.name)
+        if m is None:
+            raise TakeImportError(f"{path}: expected a name like S001C001P001R001A001.skeleton")
+        takes.setdefault(m.group(1) + m.group(3), []).append((m.group(2), path))
+    if len(takes) != 1:
+        raise TakeImportError(
+            f"files of different takes ({', '.join(sorted(takes))}): import one take at a time"
+        )
+    ((take, cameras),) = takes.items()
+    mapping = mapping_to_kinect_v1(KINECT_V2)
+    sensors = {}
+    for camera, path in sorted(cameras):
+        joints_v2, states_v2 = _ntu_frames(path)
+        joints, states = to_kinect_v1(joints_v2, states_v2, mapping)
+        times = (np.arange(len(joints)) * FRAME_PERIOD_NS).astype(np.int64)
+        sensors[camera] = SensorTrack(times, joints, states)
+    counts = ", ".join(f"{c} {len(t.times_ns)}" for c, t in sensors.items())
+    alignment = f"no timestamps: frame i of every camera at i / 30 s (frames: {counts})"
+    return ImportedTake(f"ntu {take}", alignment, sensors)
+
+
+def _ntu_frames(path: Path) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
+    """(T, 25, 3) joints and (T, 25) states of the body followed through the file."""
+    try:
+        tokens = _Tokens(path, path.read_text().split("\n"))
+    except OSError as exc:
+        raise TakeImportError(f"{path}: cannot read ({exc})") from exc
+    frames = tokens.integer("frame count")
+    joints = np.full((frames, 25, 3), np.nan)
+    states = np.zeros((frames, 25), dtype=np.uint8)
+    followed: str | None = None
+    for f in range(frames):
+        bodies = [_ntu_body(tokens) for _ in range(tokens.integer("body count"))]
+        if not bodies:
+            continue
+        chosen = next((b for b in bodies if b[0] == followed), bodies[0])
+        followed = chosen[0]
+        joints[f], states[f] = chosen[1], chosen[2]
+    return joints, states
+
+
+def _ntu_body(tokens: _Tokens) -> tuple[str, FloatArray, npt.NDArray[np.uint8]]:
+    info = tokens.fields(10, "body line")
+    count = tokens.integer("joint count")
+    if count != 25:
+        raise TakeImportError(f"{tokens.where()}: {count} joints, expected 25 (Kinect v2)")
+    joints = np.empty((25, 3))
+    states = np.empty(25, dtype=np.uint8)
+    for j in range(25):
+        values = tokens.fields(12, "joint line")
+        try:
+            joints[j] = [float(v) for v in values[:3]]
+            states[j] = int(values[11])
+        except ValueError as exc:
+            raise TakeImportError(f"{tokens.where()}: a joint line of numbers ({exc})") from exc
+        if states[j] > 2:
+            raise TakeImportError(f"{tokens.where()}: tracking state {states[j]}, expected 0-2")
+    return info[0], joints, states
+
+
+class _Tokens:
+    """Line-by-line reading of a text file with errors naming the file and line."""
+
+    def __init__(self, path: Path, lines: list[str]) -> None:
+        self._path, self._lines, self._next = path, lines, 0
+
+    def where(self) -> str:
+        return f"{self._path}:{self._next}"
+
+    def fields(self, count: int, what: str) -> list[str]:
+        while self._next < len(self._lines) and not self._lines[self._next].strip():
+            self._next += 1
+        if self._next >= len(self._lines):
+            raise TakeImportError(f"{self._path}: ends early, expected a {what}")
+        values = self._lines[self._next].split()
+        self._next += 1
+        if len(values) != count:
+            raise TakeImportError(
+                f"{self.where()}: {what} of {len(values)} values, expected {count}"
+            )
+        return values
+
+    def integer(self, what: str) -> int:
+        (value,) = self.fields(1, what)
+        try:
+            number = int(value)
+        except ValueError as exc:
+            raise TakeImportError(f"{self.where()}: {what} {value!r} is not an integer") from exc
+        if number < 0:
+            raise TakeImportError(f"{self.where()}: {what} {number} is negative")
+        return number
 
 
 def load_csv(path: Path) -> ImportedTake:
