@@ -58,6 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check-config", help="load and validate a config file")
     check.add_argument("path", type=Path, nargs="?", default=None)
     _add_offline(sub)
+    _add_calibration(sub)
     cli_live.add_parsers(sub)
     _add_tools(sub)
     return p
@@ -84,47 +85,7 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     info.add_argument("recording", type=Path)
 
 
-def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    sim = sub.add_parser("simulate", help="simulate a multi-Kinect session into a recording")
-    sim.add_argument(
-        "--motion", required=True, help="builtin:walk_circle|turn_in_place|punches or a .bvh file"
-    )
-    sim.add_argument("--out", type=Path, required=True, help="recording to write (.mcap)")
-    sim.add_argument(
-        "--sensors", type=int, default=None, help="N sensors on a ring (default: config)"
-    )
-    sim.add_argument(
-        "--seconds", type=float, default=None, help="length (default: 8 s / whole BVH)"
-    )
-    sim.add_argument("--start", type=float, default=0.0, help="seconds into a BVH to start at")
-    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    sim.add_argument("--no-rgb", action="store_true", help="leave RGB out (no face detection)")
-    sim.add_argument(
-        "--compression",
-        choices=["zstd", "lz4", "none"],
-        default="zstd",
-        help="chunk compression (lz4: faster to replay live, larger)",
-    )
-    _add_config(sim)
-
-    fuse = sub.add_parser("fuse", help="fuse a recording offline with the live fusion code")
-    fuse.add_argument("recording", type=Path)
-    fuse.add_argument("--out", type=Path, required=True, help="fused recording to write (.mcap)")
-    fuse.add_argument(
-        "--mode", choices=["select", "blend"], default=None, help="override fusion.mode"
-    )
-    fuse.add_argument(
-        "--no-baselines",
-        action="store_true",
-        help="only the configured mode (no baselines, no bounding-box metric)",
-    )
-    _add_config(fuse)
-
-    ev = sub.add_parser("evaluate", help="metrics of a fused recording against ground truth")
-    ev.add_argument("fused", type=Path)
-    ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
-    ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
-
+def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     imp = sub.add_parser("import", help="skeleton recordings made elsewhere -> a kinectd recording")
     imp.add_argument("format", choices=["nw-ucla", "ntu", "csv"], help="the input's format")
     imp.add_argument(
@@ -162,6 +123,54 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "--every", type=int, default=15, help="use every n-th frame set (default 15)"
     )
     _add_config(board)
+
+
+def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    sim = sub.add_parser("simulate", help="simulate a multi-Kinect session into a recording")
+    sim.add_argument(
+        "--motion", required=True, help="builtin:walk_circle|turn_in_place|punches or a .bvh file"
+    )
+    sim.add_argument("--out", type=Path, required=True, help="recording to write (.mcap)")
+    sim.add_argument(
+        "--sensors", type=int, default=None, help="N sensors on a ring (default: config)"
+    )
+    sim.add_argument(
+        "--seconds", type=float, default=None, help="length (default: 8 s / whole BVH)"
+    )
+    sim.add_argument("--start", type=float, default=0.0, help="seconds into a BVH to start at")
+    sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument("--no-rgb", action="store_true", help="leave RGB out (no face detection)")
+    sim.add_argument(
+        "--compression",
+        choices=["zstd", "lz4", "none"],
+        default="zstd",
+        help="chunk compression (lz4: faster to replay live, larger)",
+    )
+    _add_config(sim)
+
+    fuse = sub.add_parser("fuse", help="fuse a recording offline with the live fusion code")
+    fuse.add_argument("recording", type=Path)
+    fuse.add_argument("--out", type=Path, required=True, help="fused recording to write (.mcap)")
+    fuse.add_argument(
+        "--mode", choices=["select", "blend"], default=None, help="override fusion.mode"
+    )
+    fuse.add_argument(
+        "--no-baselines",
+        action="store_true",
+        help="only the configured mode (no baselines, no bounding-box metric)",
+    )
+    fuse.add_argument(
+        "--extrinsics-from-config",
+        action="store_true",
+        help="use the config's sensor poses instead of the recorded ones (e.g. after "
+        "kinectd calibrate, or for an imported recording)",
+    )
+    _add_config(fuse)
+
+    ev = sub.add_parser("evaluate", help="metrics of a fused recording against ground truth")
+    ev.add_argument("fused", type=Path)
+    ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
+    ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
 
     tune = sub.add_parser("tune", help="grid search of the fusion weights over recordings")
     tune.add_argument("recordings", type=Path, nargs="+")
@@ -271,6 +280,9 @@ def _fuse(args: argparse.Namespace) -> int:
         params=params,
         baselines=not args.no_baselines,
         actor_profile_m=load_actor_profile(profile_path) if profile_path else None,
+        extrinsics={s.name: s.calibration().world_from_sensor for s in cfg.sensors}
+        if args.extrinsics_from_config
+        else None,
     )
     result = run_fuse(request, HaarFaceDetector())
     sys.stdout.write(

@@ -77,6 +77,9 @@ class FuseRequest:
     baselines: bool = True  # also run the other mode and the baselines, for the evaluation
     actor_profile_m: Mapping[str, float] | None = None
     fps: float = 30.0
+    # sensor -> world_from_sensor (4 x 4) replacing the recorded extrinsics (a calibrated
+    # config applied to a recording made before, or imported without poses).
+    extrinsics: Mapping[str, FloatArray] | None = None
 
 
 @dataclass(frozen=True)
@@ -339,6 +342,14 @@ def matched_sets(
     inputs.bad += stats.bad_messages
 
 
+def _with_extrinsics(matched: MatchedSet, extrinsics: Mapping[str, FloatArray]) -> MatchedSet:
+    frames = [
+        replace(f, calibration=replace(f.calibration, world_from_sensor=extrinsics[f.sensor]))
+        for f in matched.frames
+    ]
+    return MatchedSet(frames, matched.truths)
+
+
 def run_fuse(request: FuseRequest, detector: FaceDetector | None) -> FuseResult:
     """Fuse ``request.recording`` into ``request.out``."""
     started = time.perf_counter()
@@ -353,9 +364,17 @@ def run_fuse(request: FuseRequest, detector: FaceDetector | None) -> FuseResult:
         "sensors": ",".join(sensors),
         **{f"source.{k}": v for k, v in read_metadata(request.recording).items()},
     }
+    missing = sorted(set(sensors) - set(request.extrinsics or sensors))
+    if missing:
+        raise ValueError(
+            f"{request.recording}: sensors {', '.join(missing)} have no extrinsics in the config"
+        )
     with RecordingWriter(request.out, metadata=metadata) as writer:
         job = _Job(request, sensors, writer, detector)
         for matched in matched_sets(request.recording, sensors, request.fps, inputs):
-            job.fuse(matched)
+            if request.extrinsics is None:
+                job.fuse(matched)
+            else:
+                job.fuse(_with_extrinsics(matched, request.extrinsics))
     elapsed_s = time.perf_counter() - started
     return FuseResult(job.seq, inputs.frames_read, inputs.bad, elapsed_s)
