@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from kinectd.calibration.skeleton import CalibrationError, SkeletonCalibrationParams, calibrate_rig
-from kinectd.offline.calibrate import skeleton_arrays
+from kinectd.offline.calibrate import timeline_arrays
 from kinectd.offline.importers import load_nw_ucla, write_take
 from kinectd.skeleton.topology import KINECT_V1
 
@@ -54,7 +54,7 @@ def main() -> int:
             rec = Path(tmp) / f"{take}.mcap"
             write_take(imported, rec)
             try:
-                joints, states = skeleton_arrays(rec, names, 30.0)
+                joints, states = timeline_arrays(rec, names)
                 poses = calibrate_rig(joints, states, names, np.eye(4), params=params)
                 result = ", ".join(
                     f"{n}: {p.residual_m * 1000:.0f} mm / {p.supporting_sets} sets"
@@ -62,7 +62,8 @@ def main() -> int:
                     if p.fitted_against is not None
                 )
             except CalibrationError as exc:
-                result = f"refused ({str(exc).split(':')[0]}: too few consistent sets)"
+                why = "degenerate motion" if "degenerate" in str(exc) else "too few consistent sets"
+                result = f"refused ({str(exc).split(':')[0]}: {why})"
             print(f"| {take} | {frames} | {stds} | {result} |")
     return 0
 

@@ -37,10 +37,10 @@ def test_calibrate_skeleton_writes_a_config_near_the_simulated_rig(
         got = now.calibration().world_from_sensor
         r = got[:3, :3].T @ truth[:3, :3]
         angle_deg = np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1)))
-        # Measured on the simulator's tracker: 1.7-2.3 deg, 8-10 cm (issue 6's targets, 2 deg
-        # and 3 cm, are not met yet: docs/calibration.md). These bounds catch a regression.
-        assert angle_deg < 3.5
-        assert np.linalg.norm(got[:3, 3] - truth[:3, 3]) < 0.15
+        # Issue 6's targets: 2 deg (met: 0.4-1.2 deg over seeds 2-4) and 3 cm (not met:
+        # 1-6 cm, docs/calibration.md). The translation bound catches a regression.
+        assert angle_deg < 2.0
+        assert np.linalg.norm(got[:3, 3] - truth[:3, 3]) < 0.08
     np.testing.assert_allclose(
         calibrated.sensors[0].calibration().world_from_sensor,
         Config().sensors[0].calibration().world_from_sensor,

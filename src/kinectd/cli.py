@@ -101,7 +101,11 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     skel.add_argument("recording", type=Path)
     skel.add_argument("--out", type=Path, required=True, help="the calibrated config to write")
     skel.add_argument(
-        "--max-residual-mm", type=float, default=60.0, help="warn above this (default 60)"
+        "--max-residual-mm",
+        type=float,
+        default=100.0,
+        help="warn above this RMS over all joints (default 100; good fits on the simulator's "
+        "Kinect tracker leave 60-80)",
     )
     _add_config(skel)
     board = cal_sub.add_parser("board", help="from a ChArUco board held in front of the sensors")

@@ -29,10 +29,14 @@ from kinectd.calibration.skeleton import (
     SkeletonCalibrationParams,
     calibrate_rig,
 )
+from kinectd.calibration.timing import Track, common_timeline
 from kinectd.config import Config, Matrix4
 from kinectd.config_dump import dump_config
 from kinectd.geometry.camera import Intrinsics, invert_rigid
 from kinectd.offline.fuse import matched_sets
+from kinectd.protocol.codec import ProtocolError, decode
+from kinectd.protocol.messages import FrameMessage, frame_from_envelope
+from kinectd.recording.mcap_file import read_recording
 from kinectd.vision.charuco import BoardSpec, board_corners_m, board_pose, detect_board
 
 FloatArray = npt.NDArray[np.float64]
@@ -42,7 +46,7 @@ FloatArray = npt.NDArray[np.float64]
 class CalibrateRequest:
     recording: Path
     out: Path  # the config file to write
-    max_residual_mm: float = 60.0
+    max_residual_mm: float = 100.0
     fps: float = 30.0
     params: SkeletonCalibrationParams = dataclasses.field(default_factory=SkeletonCalibrationParams)
 
@@ -60,30 +64,41 @@ class CalibrateResult:
         ]
 
 
-def skeleton_arrays(
-    recording: Path, sensors: list[str], fps: float
+def timeline_arrays(
+    recording: Path, sensors: list[str]
 ) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
-    """(T, C, J, 3) joints in each sensor's frame and (T, C, J) states of the complete sets."""
-    joints, states = [], []
-    for matched in matched_sets(recording, sensors, fps):
-        if len(matched.frames) != len(sensors):
-            continue
-        by_name = {f.sensor: f for f in matched.frames}
-        joints.append([by_name[s].joints_m for s in sensors])
-        states.append([by_name[s].states for s in sensors])
-    if not joints:
+    """(T, C, J, 3) joints and (T, C, J) states, every sensor resampled at the first sensor's
+    frame times (:mod:`kinectd.calibration.timing`): frame sets pair frames up to half a
+    period apart, which a walking person turns into a rotation error of about a degree."""
+    frames: dict[str, list[FrameMessage]] = {s: [] for s in sensors}
+    for rec in read_recording(recording, topics=["frame."]):
+        try:
+            frame = frame_from_envelope(decode(rec.parts))
+        except ProtocolError:
+            continue  # counted by the reader's stats elsewhere; a bad frame is not a pose
+        if frame.sensor in frames:
+            frames[frame.sensor].append(frame)
+    empty = [s for s, f in frames.items() if len(f) < 2]
+    if empty:
         raise CalibrationError(
-            f"{recording}: no frame set with every sensor ({', '.join(sensors)}): is it a "
-            "recording of this rig?"
+            f"{recording}: no frames of {', '.join(empty)}: is it a recording of this rig?"
         )
-    return np.asarray(joints, dtype=np.float64), np.asarray(states, dtype=np.uint8)
+    tracks = [
+        Track(
+            np.array([f.host_ts_ns for f in frames[s]], dtype=np.int64),
+            np.array([f.joints_m for f in frames[s]], dtype=np.float64),
+            np.array([f.states for f in frames[s]], dtype=np.uint8),
+        )
+        for s in sensors
+    ]
+    return common_timeline(tracks)
 
 
 def run_calibrate(request: CalibrateRequest, cfg: Config) -> CalibrateResult:
     """Calibrate from ``request.recording`` and write ``request.out`` (CalibrationError: not
     written)."""
     names = [s.name for s in cfg.sensors]
-    joints, states = skeleton_arrays(request.recording, names, request.fps)
+    joints, states = timeline_arrays(request.recording, names)
     reference = cfg.sensors[0].calibration().world_from_sensor
     poses = calibrate_rig(joints, states, names, reference, params=request.params)
     sensors = tuple(

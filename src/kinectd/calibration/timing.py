@@ -1,0 +1,77 @@
+"""Putting several sensors' skeleton streams on one timeline, for calibration.
+
+Frame sets pair frames up to half a period apart, and each sensor's stamps carry its own
+latency: for a person walking around the rig, a consistent time offset between two sensors
+displaces one view along the walk, which a rigid fit takes for a rotation about the centre
+(at 1 m/s on a 1 m circle, 20 ms cost ~1°). So each sensor's skeletons are resampled
+(linear interpolation between its neighbouring frames) at the reference sensor's frame
+times, optionally shifted by a known latency difference. (A search for the shift by the
+residual of a rigid fit was tried: under Kinect noise the residual is too flat in the shift
+to find a few milliseconds.)
+
+Pure numpy. Shapes: T frames of a track, N resampled times, J joints, C sensors.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from kinectd.skeleton.states import TrackingState
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Track:
+    """One sensor's skeletons: (T,) stamps (ns, increasing), (T, J, 3) joints, (T, J) states."""
+
+    times_ns: npt.NDArray[np.int64]
+    joints_m: FloatArray
+    states: npt.NDArray[np.uint8]
+
+
+def resample(
+    track: Track, times_ns: npt.NDArray[np.int64], max_gap_ns: int = 70_000_000
+) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
+    """(N, J, 3) joints and (N, J) states of ``track`` at ``times_ns``: linear between the two
+    neighbouring frames (state: the lower of theirs); NaN / not tracked where the neighbours
+    are further apart than ``max_gap_ns`` or the time is outside the track."""
+    t = track.times_ns
+    i = np.searchsorted(t, times_ns, side="right") - 1
+    ok = (i >= 0) & (i < len(t) - 1)
+    i = np.clip(i, 0, max(len(t) - 2, 0))
+    if len(t) < 2:
+        ok[:] = False
+        i[:] = 0
+    gap = t[np.minimum(i + 1, len(t) - 1)] - t[i]
+    ok &= (gap > 0) & (gap <= max_gap_ns)
+    w = np.where(ok, (times_ns - t[i]) / np.where(gap > 0, gap, 1), 0.0)[:, None, None]
+    j0, j1 = track.joints_m[i], track.joints_m[np.minimum(i + 1, len(t) - 1)]
+    joints = np.where(ok[:, None, None], j0 * (1 - w) + j1 * w, np.nan)
+    states = np.minimum(track.states[i], track.states[np.minimum(i + 1, len(t) - 1)])
+    states = np.where(ok[:, None], states, TrackingState.NOT_TRACKED).astype(np.uint8)
+    return joints, states
+
+
+def common_timeline(
+    tracks: Sequence[Track], reference: int = 0, offsets_ns: Sequence[int] | None = None
+) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
+    """(T, C, J, 3) joints and (T, C, J) states at the reference's frame times; sensor c is
+    read at those times + ``offsets_ns[c]`` (its latency minus the reference's, when known;
+    default 0: the stamps are taken as simultaneous)."""
+    ref = tracks[reference]
+    offsets = list(offsets_ns) if offsets_ns is not None else [0] * len(tracks)
+    joints, states = [], []
+    for c, track in enumerate(tracks):
+        if c == reference:
+            joints.append(ref.joints_m)
+            states.append(ref.states)
+            continue
+        j, s = resample(track, ref.times_ns + offsets[c])
+        joints.append(j)
+        states.append(s)
+    return np.stack(joints, axis=1), np.stack(states, axis=1)
