@@ -95,3 +95,22 @@ def test_too_few_frame_sets_name_the_sensors(walk: np.ndarray) -> None:
     joints, states = _views(walk[:10], noise_m=0.01, mirror_back=False)
     with pytest.raises(CalibrationError, match="sensors k1, k2, k3: fewer than 30 frame sets"):
         calibrate_rig(joints, states, ["k0", "k1", "k2", "k3"], RIG[0])
+
+
+def test_resample_interpolates_between_neighbours_and_refuses_gaps() -> None:
+    from kinectd.calibration.timing import Track, resample
+
+    times = np.array([0, 33_000_000, 66_000_000, 200_000_000], dtype=np.int64)
+    joints = np.zeros((4, 20, 3))
+    joints[:, :, 0] = np.array([0.0, 1.0, 2.0, 3.0])[:, None]
+    states = np.full((4, 20), 2, dtype=np.uint8)
+    states[2, 5] = 1
+    track = Track(times, joints, states)
+    at = np.array([16_500_000, 49_500_000, 100_000_000, -1, 300_000_000], dtype=np.int64)
+    out, st = resample(track, at)
+    assert out[0, 0, 0] == pytest.approx(0.5)
+    assert out[1, 0, 0] == pytest.approx(1.5)
+    assert st[1, 5] == 1  # the lower state of the two neighbours
+    assert np.isnan(out[2]).all()  # 66 -> 200 ms: a gap, not interpolated
+    assert (st[2:] == 0).all()
+    assert np.isnan(out[3:]).all()  # before the first and after the last frame
