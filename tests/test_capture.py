@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,6 +23,7 @@ from kinectd.services.capture import CaptureService
 from kinectd.sim.rig import ring_rig
 from kinectd.sync.offsets import ClockOffsetEstimator
 from kinectd.transport import Transport
+from sdnotify import datagrams, notify_socket
 
 CAL = ring_rig(1)[0]
 
@@ -263,30 +263,13 @@ def test_record_writes_what_a_running_capture_publishes(tmp_path: Path) -> None:
     assert any(r.topic.startswith("status.capture.k0") for r in read_recording(out))
 
 
-def _notify_socket(tmp_path: Path) -> tuple[socket.socket, str]:
-    path = str(tmp_path / "notify.sock")
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(path)
-    sock.settimeout(0.2)
-    return sock, path
-
-
-def _received(sock: socket.socket) -> list[str]:
-    out = []
-    while True:
-        try:
-            out.append(sock.recv(4096).decode())
-        except TimeoutError:
-            return out
-
-
 def test_capture_notifies_systemd_ready_watchdog_and_status(
     recording: Path, transport: Transport, tmp_path: Path
 ) -> None:
     from kinectd.services.capture import CaptureParams
     from kinectd.systemd import Notifier
 
-    sock, path = _notify_socket(tmp_path)
+    sock, path = notify_socket(tmp_path)
     pub = transport.publisher(f"ipc://{tmp_path}/k0.ipc")
     clock = ManualClock()
     service = CaptureService(
@@ -299,7 +282,7 @@ def test_capture_notifies_systemd_ready_watchdog_and_status(
         Notifier(path),
     )
     service.run(should_stop=lambda: False)
-    messages = _received(sock)
+    messages = datagrams(sock)
     assert messages[0].startswith("READY=1")
     watchdogs = sum(m == "WATCHDOG=1" for m in messages)
     # ~1 s of frames at 30 fps, fed every 0.2 s.
@@ -311,7 +294,7 @@ def test_watchdog_is_not_fed_while_no_frames_flow(transport: Transport, tmp_path
     from kinectd.services.capture import CaptureParams
     from kinectd.systemd import Notifier
 
-    sock, path = _notify_socket(tmp_path)
+    sock, path = notify_socket(tmp_path)
     pub = transport.publisher(f"ipc://{tmp_path}/k0.ipc")
     clock = ManualClock()
     tries = []
@@ -324,7 +307,7 @@ def test_watchdog_is_not_fed_while_no_frames_flow(transport: Transport, tmp_path
         "k0", CAL, absent, pub, clock, CaptureParams(watchdog_interval_s=0.2), Notifier(path)
     )
     service.run(should_stop=lambda: len(tries) >= 4)
-    messages = _received(sock)
+    messages = datagrams(sock)
     assert not any(m.startswith(("READY", "WATCHDOG")) for m in messages)
     assert any("no Kinect #0 on the bus" in m for m in messages)
 

@@ -8,7 +8,6 @@ sets and deadlines are deterministic while the sockets are real.
 from __future__ import annotations
 
 import dataclasses
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -31,6 +30,7 @@ from kinectd.recording.mcap_file import read_recording
 from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
 from kinectd.systemd import Notifier
 from kinectd.transport import CurveKeys, Publisher, Transport, generate_keys
+from sdnotify import datagrams, notify_socket
 
 SENSORS = ("k0", "k1", "k2", "k3")
 PERIOD_NS = 33_333_333
@@ -290,28 +290,11 @@ class _FailingFuser(Fuser):
         raise ValueError("broken on purpose")
 
 
-def _notify_socket(tmp_path: Path) -> tuple[socket.socket, str]:
-    path = str(tmp_path / "notify.sock")
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    sock.bind(path)
-    sock.settimeout(0.2)
-    return sock, path
-
-
-def _datagrams(sock: socket.socket) -> list[str]:
-    out = []
-    while True:
-        try:
-            out.append(sock.recv(4096).decode())
-        except TimeoutError:
-            return out
-
-
 @pytest.mark.parametrize("broken", [False, True], ids=["fusing", "frames-in-nothing-out"])
 def test_systemd_watchdog_is_fed_only_while_the_worker_is_healthy(
     frame_sets: list[list[FrameMessage]], transport: Transport, tmp_path: Path, broken: bool
 ) -> None:
-    sock, path = _notify_socket(tmp_path)
+    sock, path = notify_socket(tmp_path)
     rig = _rig(transport, tmp_path)
     fuser = _FailingFuser(rig.service.fuser.params) if broken else rig.service.fuser
     service = FusionService(
@@ -324,7 +307,7 @@ def test_systemd_watchdog_is_fed_only_while_the_worker_is_healthy(
     )
     rig.service = service
     _settle(service)
-    idle = "\n".join(_datagrams(sock))
+    idle = "\n".join(datagrams(sock))
     assert "WATCHDOG=1" in idle  # no frames yet: idle, healthy (the captures' units act)
     assert "STATUS=fusion: 0/4 sensors" in idle
     for k in range(5):
@@ -332,7 +315,7 @@ def test_systemd_watchdog_is_fed_only_while_the_worker_is_healthy(
         _serve_until(rig, lambda k=k: rig.service.sets_fused > k or broken, timeout_s=0.5)
         rig.clock.advance(0.05)
         service.step()
-    got = "\n".join(_datagrams(sock))
+    got = "\n".join(datagrams(sock))
     if broken:
         assert "WATCHDOG=1" not in got  # frames come in, no set comes out: let systemd act
         assert any("fusion failed" in reason for reason in service.bad_messages)
