@@ -6,6 +6,7 @@ sensor pair opposite each other ever sees the board at the same time."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ from kinectd.config import Config, load_config
 from kinectd.geometry.camera import invert_rigid
 from kinectd.protocol.messages import FrameMessage, encode_frame
 from kinectd.recording.mcap_file import RecordingWriter
-from kinectd.sim.board import paint_board
+from kinectd.sim.board import board_depth_mm, paint_board
 from kinectd.sim.rig import ring_rig
 from kinectd.vision.charuco import (
     BoardSpec,
@@ -123,22 +124,26 @@ def test_an_image_without_a_board_gives_no_view() -> None:
     assert detect_board(np.full((480, 640, 3), 110, np.uint8), SPEC) is None
 
 
-def test_cli_calibrates_from_a_recording_of_the_board(tmp_path: Path) -> None:
-    """The same eight placements as a kinectd recording (every sensor's RGB each time, the
-    board painted where it is seen): ``kinectd calibrate board`` writes a config near the rig."""
+def _board_recording(rec: Path, depth_scale: float = 1.0) -> int:
+    """The eight placements as a kinectd recording: every sensor's RGB each time (the board
+    painted where it is seen) and its depth of the board (scaled by ``depth_scale``, 1 = a
+    true depth). Returns the frames each placement is held for."""
     placements, seen_by = _ring_placements()
     image = board_image(SPEC, PX_PER_M)
-    rec = tmp_path / "board.mcap"
     hold = 3  # frames (at 30 fps) the board is held still in each placement
     with RecordingWriter(rec, metadata={"sensors": ",".join(NAMES)}) as writer:
         for k, (board, cameras) in enumerate(zip(placements, seen_by, strict=True)):
-            images = []
+            images, depths = [], []
             for c, cal in enumerate(RIG):
                 rgb = np.full((480, 640, 3), 110, np.uint8)
+                depth = np.zeros((480, 640), np.uint16)
                 if c in cameras:
                     world_from_rgb = cal.world_from_sensor @ invert_rigid(cal.rgb_from_depth)
                     rgb = paint_board(rgb, image, PX_PER_M, cal.rgb, world_from_rgb, board)
+                    depth = board_depth_mm(cal.depth, cal.world_from_sensor, board, SPEC.size_m)
+                    depth = np.rint(depth * depth_scale).astype(np.uint16)
                 images.append(rgb)
+                depths.append(depth)
             for i in range(hold):
                 n = k * hold + i
                 for c, cal in enumerate(RIG):
@@ -155,16 +160,43 @@ def test_cli_calibrates_from_a_recording_of_the_board(tmp_path: Path) -> None:
                         calibration=cal,
                         skeleton_valid=False,
                         rgb=images[c],
+                        depth_mm=depths[c],
                     )
                     writer.write(encode_frame(frame), stamp_ns)
+    return hold
+
+
+def test_cli_calibrates_from_a_recording_of_the_board(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``kinectd calibrate board`` on a recording of the placements writes a config near the
+    rig, and each sensor's depth, registered to RGB, agrees with where RGB puts the corners."""
+    rec = tmp_path / "board.mcap"
+    hold = _board_recording(rec)
     out = tmp_path / "calibrated.toml"
     assert main(["calibrate", "board", str(rec), "--out", str(out), "--every", str(hold)]) == 0
+    printed = capsys.readouterr().out
+    offsets_mm = [float(x) for x in re.findall(r"corners (\d+) mm off", printed)]
+    assert len(offsets_mm) == 4
+    assert max(offsets_mm) <= 10  # depth quantisation and the registration's pixel rounding
+    assert "check the warnings" not in printed
     calibrated = load_config(out)
     for was, now in zip(Config().sensors, calibrated.sensors, strict=True):
         truth, got = was.calibration().world_from_sensor, now.calibration().world_from_sensor
         r = got[:3, :3].T @ truth[:3, :3]
         assert np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))) < 0.5
         assert np.linalg.norm(got[:3, 3] - truth[:3, 3]) < 0.01
+
+
+def test_a_depth_that_disagrees_with_rgb_is_a_warning(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    rec = tmp_path / "board.mcap"
+    hold = _board_recording(rec, depth_scale=1.04)  # 4 % too far: ~10 cm at 2.5 m
+    out = tmp_path / "calibrated.toml"
+    assert main(["calibrate", "board", str(rec), "--out", str(out), "--every", str(hold)]) == 0
+    assert "its depth puts the board" in caplog.text
+    assert "check its rgb_from_depth" in caplog.text
 
 
 def test_the_printed_board_is_detected(tmp_path: Path) -> None:

@@ -310,6 +310,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _calibrate_board(args: argparse.Namespace) -> int:
+    import math
+
     from kinectd.calibration.skeleton import CalibrationError
     from kinectd.offline.calibrate import BoardRequest, run_calibrate_board
     from kinectd.vision.charuco import BoardSpec, board_image
@@ -337,8 +339,14 @@ def _calibrate_board(args: argparse.Namespace) -> int:
         log.error("no calibration written: %s", exc)
         return 1
     cal = result.calibration
-    for name, px, mm, n in zip(result.names, cal.rms_px, cal.rms_mm, cal.observations, strict=True):
-        sys.stdout.write(f"{name}: {n} board views, residual {px:.2f} px = {mm:.1f} mm\n")
+    rows = zip(
+        result.names, cal.rms_px, cal.rms_mm, cal.observations, cal.depth_check_mm, strict=True
+    )
+    for name, px, mm, n, depth_mm in rows:
+        check = (
+            "" if math.isnan(depth_mm) else f"; its depth puts the corners {depth_mm:.0f} mm off"
+        )
+        sys.stdout.write(f"{name}: {n} board views, residual {px:.2f} px = {mm:.1f} mm{check}\n")
     warnings = result.warnings(args.max_residual_mm)
     for line in warnings:
         log.warning("%s", line)

@@ -37,6 +37,9 @@ class BoardObservation:
     ids: npt.NDArray[np.intp]  # (K,) corner ids
     corners_px: FloatArray  # (K, 2)
     camera_from_board: FloatArray  # (4, 4) from PnP
+    # (K, 3) the corners lifted to 3D by the depth registered to RGB (camera frame, NaN
+    # where no depth), when the frame had depth: a check of depth and registration.
+    lifted_m: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,9 @@ class BoardCalibration:
     rms_px: list[float]  # per sensor, reprojection error after refinement
     rms_mm: list[float]  # the same at the board's distance, in millimetres
     observations: list[int]  # per sensor
+    # Per sensor, the median distance (mm) between the corners where the calibration puts
+    # them and where the sensor's own depth puts them; NaN without depth.
+    depth_check_mm: list[float]
 
 
 def calibrate_board(
@@ -76,7 +82,25 @@ def calibrate_board(
     rms_px, rms_mm, counts = _residuals(
         observations, intrinsics, corners_m, refined_cams, refined_boards
     )
-    return BoardCalibration(refined_cams, refined_boards, rms_px, rms_mm, counts)
+    depth = _depth_check_mm(observations, corners_m, refined_cams, refined_boards)
+    return BoardCalibration(refined_cams, refined_boards, rms_px, rms_mm, counts, depth)
+
+
+def _depth_check_mm(
+    observations: Sequence[BoardObservation],
+    corners_m: FloatArray,
+    cameras: Sequence[FloatArray],
+    boards: dict[int, FloatArray],
+) -> list[float]:
+    distances: list[list[float]] = [[] for _ in cameras]
+    for o in observations:
+        if o.lifted_m is None:
+            continue
+        camera_from_board = invert_rigid(cameras[o.camera]) @ boards[o.placement]
+        predicted = transform_points(camera_from_board, corners_m[o.ids])
+        d = np.linalg.norm(predicted - o.lifted_m, axis=-1)
+        distances[o.camera] += (d[np.isfinite(d)] * 1000).tolist()
+    return [float(np.median(d)) if d else float("nan") for d in distances]
 
 
 def _chain(

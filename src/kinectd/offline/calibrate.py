@@ -33,6 +33,8 @@ from kinectd.calibration.timing import Track, common_timeline
 from kinectd.config import Config, Matrix4
 from kinectd.config_dump import dump_config
 from kinectd.geometry.camera import Intrinsics, invert_rigid
+from kinectd.geometry.depth import depth_at_pixels
+from kinectd.geometry.registration import DepthRegistration
 from kinectd.offline.fuse import matched_sets
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import FrameMessage, frame_from_envelope
@@ -144,12 +146,21 @@ class BoardResult:
     placements: int
     names: list[str]
 
-    def warnings(self, max_residual_mm: float) -> list[str]:
-        return [
+    def warnings(self, max_residual_mm: float, max_depth_mm: float = 30.0) -> list[str]:
+        cal = self.calibration
+        out = [
             f"{name}: residual {mm:.1f} mm > {max_residual_mm:.1f} mm"
-            for name, mm in zip(self.names, self.calibration.rms_mm, strict=True)
+            for name, mm in zip(self.names, cal.rms_mm, strict=True)
             if mm > max_residual_mm
         ]
+        # A sensor whose depth disagrees with its RGB has a wrong rgb_from_depth or intrinsics.
+        out += [
+            f"{name}: its depth puts the board {mm:.0f} mm from where its RGB does (> "
+            f"{max_depth_mm:.0f} mm): check its rgb_from_depth and intrinsics"
+            for name, mm in zip(self.names, cal.depth_check_mm, strict=True)
+            if mm > max_depth_mm
+        ]
+        return out
 
 
 def board_observations(
@@ -171,13 +182,26 @@ def board_observations(
             pose = None if view is None else board_pose(view, request.spec, frame.calibration.rgb)
             if view is not None and pose is not None:
                 c = names.index(frame.sensor)
-                observations.append(BoardObservation(c, k, view.ids, view.corners_px, pose))
+                lifted = _lift(frame, view.corners_px)
+                observations.append(BoardObservation(c, k, view.ids, view.corners_px, pose, lifted))
                 found = True
         placements += int(found)
     missing = [n for n in names if n not in intrinsics]
     if missing:
         raise CalibrationError(f"{recording}: no frames of {', '.join(missing)}")
     return observations, [intrinsics[n] for n in names], placements
+
+
+def _lift(frame: FrameMessage, corners_px: FloatArray) -> FloatArray | None:
+    """(K, 3) the corners in the RGB camera's frame at the depth registered to RGB, or None
+    without depth (NaN rows where no depth lands near a corner)."""
+    if frame.depth_mm is None:
+        return None
+    cal = frame.calibration
+    registered = DepthRegistration(cal.depth, cal.rgb, cal.rgb_from_depth).apply(frame.depth_mm)
+    z_m = depth_at_pixels(registered, corners_px, half_px=2)
+    out: FloatArray = cal.rgb.backproject(corners_px[:, 0], corners_px[:, 1], z_m)
+    return out
 
 
 def run_calibrate_board(request: BoardRequest, cfg: Config) -> BoardResult:

@@ -19,15 +19,11 @@ from kinectd.geometry.camera import Intrinsics, invert_rigid
 FloatArray = npt.NDArray[np.float64]
 
 
-def paint_board(
-    rgb: npt.NDArray[np.uint8],
-    print_gray: npt.NDArray[np.uint8],
-    px_per_m: float,
-    camera: Intrinsics,
-    world_from_camera: FloatArray,
-    world_from_board: FloatArray,
-) -> npt.NDArray[np.uint8]:
-    """``rgb`` (H, W, 3) with the board painted where the camera sees its printed face."""
+def _board_hits(
+    camera: Intrinsics, world_from_camera: FloatArray, world_from_board: FloatArray
+) -> tuple[npt.NDArray[np.intp], FloatArray, FloatArray]:
+    """Pixels (flat indices) whose ray meets the board's printed side, the board-frame
+    points (N, 2) they meet and their depth along the camera's axis (N,), metres."""
     cam_from_board = invert_rigid(world_from_camera) @ world_from_board
     r, t = cam_from_board[:3, :3], cam_from_board[:3, 3]
     normal = r[:, 2]
@@ -39,15 +35,47 @@ def paint_board(
     # In front of the camera, and the printed side (the board's -z) towards it.
     hit = np.isfinite(s) & (s > 0) & (normal @ t > 0)
     points = rays[hit] * s[hit, None]
-    board_xy = (points - t) @ r  # board frame, metres
-    px = board_xy[:, :2] * px_per_m
+    board_xy = ((points - t) @ r)[:, :2]
+    return np.flatnonzero(hit), board_xy, s[hit]
+
+
+def paint_board(
+    rgb: npt.NDArray[np.uint8],
+    print_gray: npt.NDArray[np.uint8],
+    px_per_m: float,
+    camera: Intrinsics,
+    world_from_camera: FloatArray,
+    world_from_board: FloatArray,
+) -> npt.NDArray[np.uint8]:
+    """``rgb`` (H, W, 3) with the board painted where the camera sees its printed face."""
+    index, board_xy, _ = _board_hits(camera, world_from_camera, world_from_board)
+    px = board_xy * px_per_m
     h, w = print_gray.shape
     inside = (px[:, 0] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
     values = _bilinear(print_gray, px[inside])
     out = rgb.copy().reshape(-1, 3)
-    index = np.flatnonzero(hit)[inside]
-    out[index] = np.clip(np.rint(values), 0, 255).astype(np.uint8)[:, None]
+    out[index[inside]] = np.clip(np.rint(values), 0, 255).astype(np.uint8)[:, None]
     return out.reshape(rgb.shape)
+
+
+def board_depth_mm(
+    camera: Intrinsics,
+    world_from_camera: FloatArray,
+    world_from_board: FloatArray,
+    size_m: tuple[float, float],
+) -> npt.NDArray[np.uint16]:
+    """A depth image (H, W) uint16 mm of the board alone (0 where the board is not)."""
+    index, board_xy, z_m = _board_hits(camera, world_from_camera, world_from_board)
+    w_m, h_m = size_m
+    inside = (
+        (board_xy[:, 0] >= 0)
+        & (board_xy[:, 0] <= w_m)
+        & (board_xy[:, 1] >= 0)
+        & (board_xy[:, 1] <= h_m)
+    )
+    out = np.zeros(camera.height_px * camera.width_px, dtype=np.uint16)
+    out[index[inside]] = np.clip(np.rint(z_m[inside] * 1000.0), 0, 65535).astype(np.uint16)
+    return out.reshape(camera.height_px, camera.width_px)
 
 
 def _bilinear(image: npt.NDArray[np.uint8], xy: FloatArray) -> FloatArray:
