@@ -93,7 +93,7 @@ def run_demo(request: DemoRequest, out: TextIO) -> int:
     (request.out_dir / "report.txt").write_text(table)
     out.write("\n" + table)
     out.write(
-        f"\nwritten to {request.out_dir}: input.mcap (the simulated sensors), "
+        f"\nwritten to {request.out_dir}: input.<sensor>.mcap (the simulated sensors), "
         "session.mcap (what the bus carried), report.json / report.txt\n"
     )
     return 0
