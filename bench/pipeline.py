@@ -30,34 +30,15 @@ from pathlib import Path
 import numpy as np
 
 from kinectd.client import Controller, Subscriber
-from kinectd.config import Config, SensorConfig, SensorDriver
+from kinectd.config import Config, ring_sensors
 from kinectd.config_dump import dump_config
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.recording.mcap_file import Compression
-from kinectd.sim.rig import ring_rig, sensor_names
+from kinectd.services.run import replaying
+from kinectd.sim.rig import sensor_names
 from kinectd.transport import Transport
 
 WARM_UP_S = 4.0
-
-
-def _rig_config(folder: Path, n: int, recordings: dict[str, Path]) -> Config:
-    names = sensor_names(n)
-    sensors = tuple(
-        SensorConfig(
-            name=name,
-            driver=SensorDriver.REPLAY,
-            world_from_sensor=tuple(tuple(float(x) for x in row) for row in cal.world_from_sensor),  # type: ignore[arg-type]
-            endpoint=f"ipc://{folder}/{name}",
-            recording=str(recordings[name]),
-        )
-        for name, cal in zip(names, ring_rig(n), strict=True)
-    )
-    service = dataclasses.replace(
-        Config().service,
-        skeleton_endpoint=f"ipc://{folder}/skeletons",
-        control_endpoint=f"ipc://{folder}/control",
-    )
-    return dataclasses.replace(Config(), sensors=sensors, service=service)
 
 
 def _tree(pid: int) -> list[int]:
@@ -91,7 +72,9 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         split_sensors=True,
     )
     run_simulate(request, Config())
-    cfg = _rig_config(folder, n, split_paths(take, names))
+    cfg = replaying(
+        dataclasses.replace(Config(), sensors=ring_sensors(n)), folder, split_paths(take, names)
+    )
     config_path = folder / f"rig{n}.toml"
     config_path.write_text(dump_config(cfg))
     run = subprocess.Popen(

@@ -681,3 +681,15 @@ def test_from_mapping_rejects_non_dataclasses_and_unsupported_types() -> None:
         from_mapping(int, {})
     with pytest.raises(TypeError, match="cannot build"):
         from_mapping(Odd, {"table": {"a": 1}})
+
+
+def test_ring_sensors_of_four_are_the_default_rig() -> None:
+    import numpy as np
+
+    from kinectd.config import default_sensors, ring_sensors
+
+    for a, b in zip(ring_sensors(4), default_sensors(), strict=True):
+        assert a.name == b.name
+        np.testing.assert_allclose(
+            a.calibration().world_from_sensor, b.calibration().world_from_sensor, atol=1e-9
+        )

@@ -103,7 +103,8 @@ def _send_set(rig: Rig, frames: list[FrameMessage], k: int) -> None:
     for i, f in enumerate(frames):
         stamped = dataclasses.replace(f, host_ts_ns=base_ns + i * 1_000_000, seq=k)
         rig.frames_out.send(encode_frame(stamped))
-    rig.clock._now_ns = base_ns + 5_000_000  # the last frame arrived 2 ms after its stamp
+    # The last frame (stamped base + 3 ms) arrives 2 ms after its stamp.
+    rig.clock.advance((base_ns + 5_000_000 - rig.clock.monotonic_ns()) / 1e9)
 
 
 def _serve_until(rig: Rig, done: Any, timeout_s: float = 10.0) -> None:

@@ -12,16 +12,17 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from kinectd.client import Subscriber
-from kinectd.config import Config, SensorDriver, ServiceConfig
+from kinectd.config import Config, ring_sensors
 from kinectd.config_dump import dump_config
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.recording.mcap_file import Compression
-from kinectd.sim.rig import ring_rig
+from kinectd.services.run import replaying
 from kinectd.transport import Transport
 
 
@@ -42,7 +43,9 @@ def pipeline(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, P
         ),
         Config(),
     )
-    cfg = _config(folder, split_paths(take, ["k0", "k1"]))
+    cfg = replaying(
+        replace(Config(), sensors=ring_sensors(2)), folder, split_paths(take, ["k0", "k1"])
+    )
     config_path = folder / "pipeline.toml"
     config_path.write_text(dump_config(cfg))
     log_path = folder / "run.log"
@@ -67,29 +70,6 @@ def pipeline(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, P
 
 def _zombie(pid: int) -> bool:
     return "\nState:\tZ" in Path(f"/proc/{pid}/status").read_text()
-
-
-def _config(folder: Path, recordings: dict[str, Path]) -> Config:
-    from dataclasses import replace
-
-    from kinectd.config import SensorConfig
-
-    sensors = tuple(
-        SensorConfig(
-            name=name,
-            driver=SensorDriver.REPLAY,
-            world_from_sensor=tuple(tuple(float(x) for x in row) for row in cal.world_from_sensor),  # type: ignore[arg-type]
-            endpoint=f"ipc://{folder}/{name}",
-            recording=str(recordings[name]),
-        )
-        for name, cal in zip(("k0", "k1"), ring_rig(2), strict=True)
-    )
-    service = replace(
-        ServiceConfig(),
-        skeleton_endpoint=f"ipc://{folder}/skeletons",
-        control_endpoint=f"ipc://{folder}/control",
-    )
-    return replace(Config(), sensors=sensors, service=service)
 
 
 def _skeletons(endpoint: str, count: int, timeout_s: float = 60.0) -> list[tuple[int, int]]:

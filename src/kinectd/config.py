@@ -459,6 +459,25 @@ _RING_POSITIONS_M: Final[tuple[Vec3, ...]] = (
 _RING_TARGET_M: Final[Vec3] = (0.0, 0.9, 0.0)
 
 
+def ring_sensors(count: int, radius_m: float = 2.5) -> tuple[SensorConfig, ...]:
+    """``count`` simulated sensors k0.. evenly on the default ring (``count = 4`` places them
+    as :func:`default_sensors` does; the geometry of ``kinectd.sim.rig.ring_rig``)."""
+    out = []
+    for i in range(count):
+        angle = 2.0 * math.pi * i / count
+        position = (
+            round(radius_m * math.sin(angle), 9),
+            _RING_POSITIONS_M[0][1],
+            round(radius_m * math.cos(angle), 9),
+        )
+        out.append(
+            SensorConfig(
+                name=f"k{i}", driver=SensorDriver.SIM, position_m=position, target_m=_RING_TARGET_M
+            )
+        )
+    return tuple(out)
+
+
 def default_sensors() -> tuple[SensorConfig, ...]:
     """The shipped rig: simulated sensors k0..k3 on a ring of radius 2.5 m, 1.0 m high."""
     return tuple(

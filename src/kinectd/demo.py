@@ -35,7 +35,7 @@ from typing import TextIO
 import numpy as np
 
 from kinectd.client import Subscriber
-from kinectd.config import Config, SensorDriver
+from kinectd.config import Config
 from kinectd.config_dump import dump_config
 from kinectd.offline.evaluate import evaluate, format_table, write_json
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
@@ -56,6 +56,7 @@ from kinectd.recording.mcap_file import (
     read_metadata,
     read_recording,
 )
+from kinectd.services.run import replaying
 from kinectd.transport import Transport
 
 log = logging.getLogger(__name__)
@@ -78,7 +79,7 @@ def run_demo(request: DemoRequest, out: TextIO) -> int:
     names = [s.name for s in request.cfg.sensors]
     recordings = _input_recordings(request, names, out)
     with tempfile.TemporaryDirectory(prefix="kinectd-demo-") as sockets:
-        cfg = _pipeline_config(request.cfg, Path(sockets), recordings)
+        cfg = replaying(request.cfg, Path(sockets), recordings)
         config_path = request.out_dir / "pipeline.toml"
         config_path.write_text(dump_config(cfg))
         skeletons = _run_pipeline(cfg, config_path, request, out)
@@ -132,25 +133,6 @@ def _input_recordings(request: DemoRequest, names: Sequence[str], out: TextIO) -
     )
     run_simulate(sim, request.cfg)
     return paths
-
-
-def _pipeline_config(cfg: Config, sockets: Path, recordings: dict[str, Path]) -> Config:
-    """The rig with every sensor replaying its file, all sockets ipc in a private folder."""
-    sensors = tuple(
-        dataclasses.replace(
-            s,
-            driver=SensorDriver.REPLAY,
-            endpoint=f"ipc://{sockets}/{s.name}",
-            recording=str(recordings[s.name].resolve()),
-        )
-        for s in cfg.sensors
-    )
-    service = dataclasses.replace(
-        cfg.service,
-        skeleton_endpoint=f"ipc://{sockets}/skeletons",
-        control_endpoint=f"ipc://{sockets}/control",
-    )
-    return dataclasses.replace(cfg, sensors=sensors, service=service)
 
 
 def _kinectd(*args: str) -> list[str]:

@@ -8,12 +8,13 @@ sensor's configured endpoint.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from kinectd.config import Config
+from kinectd.config import Config, SensorDriver
 from kinectd.services.supervisor import ChildSpec
 
 
@@ -60,3 +61,23 @@ def _capture_child(sensor: str, options: RunOptions, parent_pid: int) -> ChildSp
     if sensor in options.fakenect_dumps:
         argv += ["--fakenect", str(options.fakenect_dumps[sensor])]
     return ChildSpec(name=f"capture.{sensor}", argv=tuple(argv))
+
+
+def replaying(cfg: Config, sockets: Path, recordings: Mapping[str, Path]) -> Config:
+    """``cfg`` with every sensor replaying its recording and every socket an ipc socket in
+    the folder ``sockets`` (the demo's and the benchmarks' pipeline on one machine)."""
+    sensors = tuple(
+        dataclasses.replace(
+            s,
+            driver=SensorDriver.REPLAY,
+            endpoint=f"ipc://{sockets}/{s.name}",
+            recording=str(recordings[s.name].resolve()),
+        )
+        for s in cfg.sensors
+    )
+    service = dataclasses.replace(
+        cfg.service,
+        skeleton_endpoint=f"ipc://{sockets}/skeletons",
+        control_endpoint=f"ipc://{sockets}/control",
+    )
+    return dataclasses.replace(cfg, sensors=sensors, service=service)
