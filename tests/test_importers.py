@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from kinectd.cli import main
-from kinectd.offline.importers import TakeImportError, load_csv, load_nw_ucla, write_take
+from kinectd.offline.importers import (
+    NwUclaAlignment,
+    TakeImportError,
+    load_csv,
+    load_nw_ucla,
+    write_take,
+)
 from kinectd.protocol.codec import decode
 from kinectd.protocol.messages import FrameMessage, frame_from_envelope
 from kinectd.recording.mcap_file import read_metadata, read_recording
@@ -39,7 +45,7 @@ def _frames(path: Path) -> dict[str, list[FrameMessage]]:
 
 def test_nw_ucla_views_become_one_recording_stretched_over_the_take(tmp_path: Path) -> None:
     paths = _nw_ucla(tmp_path, "a04_s01_e00", {"v01": 12, "v02": 6, "v03": 4})
-    take = load_nw_ucla(paths)
+    take = load_nw_ucla(paths, NwUclaAlignment.STRETCH)
     out = tmp_path / "take.mcap"
     assert write_take(take, out) == 22
     frames = _frames(out)

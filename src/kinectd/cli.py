@@ -92,13 +92,26 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "files", type=Path, nargs="+", help="nw-ucla / ntu: one file per sensor of a take"
     )
     imp.add_argument("--out", type=Path, required=True, help="the recording to write (.mcap)")
+    imp.add_argument(
+        "--align",
+        choices=["motion", "stretch"],
+        default="motion",
+        help="nw-ucla (no timestamps): place the views by the body's motion (default) or "
+        "stretch every view over the same interval",
+    )
 
     cal = sub.add_parser("calibrate", help="the sensors' poses from a recording")
     cal_sub = cal.add_subparsers(dest="method", required=True)
     skel = cal_sub.add_parser(
         "skeleton", help="from someone walking around the space (no board needed)"
     )
-    skel.add_argument("recording", type=Path)
+    skel.add_argument(
+        "recordings",
+        type=Path,
+        nargs="+",
+        metavar="RECORDING",
+        help="one or more takes of the same rig (sensors not moved): their frame sets pooled",
+    )
     skel.add_argument("--out", type=Path, required=True, help="the calibrated config to write")
     skel.add_argument(
         "--max-residual-mm",
@@ -106,6 +119,25 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         default=100.0,
         help="warn above this RMS over all joints (default 100; good fits on the simulator's "
         "Kinect tracker leave 60-80)",
+    )
+    skel.add_argument(
+        "--inlier-mm",
+        type=float,
+        default=60.0,
+        help="a frame set supports a pose when its median joint distance is below (default 60)",
+    )
+    skel.add_argument(
+        "--min-sets",
+        type=int,
+        default=30,
+        help="supporting frame sets a pose needs (default 30; lower it only for short takes)",
+    )
+    skel.add_argument(
+        "--min-thickness-m",
+        type=float,
+        default=0.25,
+        help="refuse a motion whose tracked joints spread less than this (std, m) in their "
+        "thinnest direction (default 0.25; a person punching in place spreads 0.14)",
     )
     _add_config(skel)
     board = cal_sub.add_parser("board", help="from a ChArUco board held in front of the sensors")
@@ -357,6 +389,7 @@ def _calibrate_board(args: argparse.Namespace) -> int:
 
 def _import(args: argparse.Namespace) -> int:
     from kinectd.offline.importers import (
+        NwUclaAlignment,
         TakeImportError,
         load_csv,
         load_ntu,
@@ -366,7 +399,7 @@ def _import(args: argparse.Namespace) -> int:
 
     try:
         if args.format == "nw-ucla":
-            take = load_nw_ucla(args.files)
+            take = load_nw_ucla(args.files, NwUclaAlignment(args.align))
         elif args.format == "ntu":
             take = load_ntu(args.files)
         elif len(args.files) == 1:
@@ -388,15 +421,27 @@ def _import(args: argparse.Namespace) -> int:
 def _calibrate(args: argparse.Namespace) -> int:
     if args.method == "board":
         return _calibrate_board(args)
-    from kinectd.calibration.skeleton import CalibrationError
+    from kinectd.calibration.skeleton import CalibrationError, SkeletonCalibrationParams
+    from kinectd.config import load_config
     from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
 
-    request = CalibrateRequest(args.recording, args.out, max_residual_mm=args.max_residual_mm)
+    request = CalibrateRequest(
+        tuple(args.recordings),
+        args.out,
+        max_residual_mm=args.max_residual_mm,
+        params=SkeletonCalibrationParams(
+            inlier_m=args.inlier_mm / 1000,
+            min_sets=args.min_sets,
+            min_thickness_m=args.min_thickness_m,
+        ),
+    )
     try:
-        result = run_calibrate(request, _config(args.config))
+        result = run_calibrate(request, load_config(args.config) if args.config else None)
     except CalibrationError as exc:
         log.error("no calibration written: %s", exc)
         return 1
+    if result.rig_note is not None:
+        log.warning("%s", result.rig_note)
     for name, pose in result.poses.items():
         against = pose.fitted_against or "(reference, kept)"
         sys.stdout.write(

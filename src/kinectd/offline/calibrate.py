@@ -30,12 +30,12 @@ from kinectd.calibration.skeleton import (
     calibrate_rig,
 )
 from kinectd.calibration.timing import Track, common_timeline
-from kinectd.config import Config, Matrix4
+from kinectd.config import Config, Matrix4, SensorConfig, SensorDriver
 from kinectd.config_dump import dump_config
 from kinectd.geometry.camera import Intrinsics, invert_rigid
 from kinectd.geometry.depth import depth_at_pixels
 from kinectd.geometry.registration import DepthRegistration
-from kinectd.offline.fuse import matched_sets
+from kinectd.offline.fuse import matched_sets, sensor_names
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import FrameMessage, frame_from_envelope
 from kinectd.recording.mcap_file import read_recording
@@ -46,7 +46,7 @@ FloatArray = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class CalibrateRequest:
-    recording: Path
+    recordings: tuple[Path, ...]  # takes of one rig (sensors not moved): pooled
     out: Path  # the config file to write
     max_residual_mm: float = 100.0
     fps: float = 30.0
@@ -57,6 +57,8 @@ class CalibrateRequest:
 class CalibrateResult:
     poses: dict[str, SensorPose]
     frame_sets: int
+    # None: the config's sensors; else why the recording's sensors were used instead.
+    rig_note: str | None = None
 
     def warnings(self, max_residual_mm: float) -> list[str]:
         return [
@@ -96,11 +98,15 @@ def timeline_arrays(
     return common_timeline(tracks)
 
 
-def run_calibrate(request: CalibrateRequest, cfg: Config) -> CalibrateResult:
-    """Calibrate from ``request.recording`` and write ``request.out`` (CalibrationError: not
-    written)."""
+def run_calibrate(request: CalibrateRequest, cfg: Config | None) -> CalibrateResult:
+    """Calibrate from ``request.recordings`` (their frame sets pooled) and write
+    ``request.out`` (CalibrationError: not written). ``cfg`` None: the default config, or
+    the recording's own sensors where it names none of them (see :func:`rig_for`)."""
+    cfg, rig_note = (cfg, None) if cfg is not None else rig_for(request.recordings[0], Config())
     names = [s.name for s in cfg.sensors]
-    joints, states = timeline_arrays(request.recording, names)
+    parts = [timeline_arrays(recording, names) for recording in request.recordings]
+    joints = np.concatenate([j for j, _ in parts])
+    states = np.concatenate([s for _, s in parts])
     reference = cfg.sensors[0].calibration().world_from_sensor
     poses = calibrate_rig(joints, states, names, reference, params=request.params)
     sensors = tuple(
@@ -113,7 +119,27 @@ def run_calibrate(request: CalibrateRequest, cfg: Config) -> CalibrateResult:
         for s in cfg.sensors
     )
     request.out.write_text(dump_config(dataclasses.replace(cfg, sensors=sensors)))
-    return CalibrateResult(poses, len(joints))
+    return CalibrateResult(poses, len(joints), rig_note)
+
+
+def rig_for(recording: Path, cfg: Config) -> tuple[Config, str | None]:
+    """``cfg``, or, when it names none of the recording's sensors (an imported take with
+    no config given), ``cfg`` with one replay sensor per recorded one, the first at the
+    world origin; with a note saying so."""
+    recorded = sensor_names(recording)
+    if any(s.name in recorded for s in cfg.sensors):
+        return cfg, None
+    identity = _rows(np.eye(4))
+    sensors = tuple(
+        SensorConfig(name, SensorDriver.REPLAY, world_from_sensor=identity) for name in recorded
+    )
+    if not sensors:
+        raise CalibrationError(f"{recording}: no sensors' frames in it")
+    note = (
+        f"the config names none of the recording's sensors: calibrating "
+        f"{', '.join(recorded)} as replay sensors, {recorded[0]} at the world origin"
+    )
+    return dataclasses.replace(cfg, sensors=sensors), note
 
 
 def _rows(m: FloatArray) -> Matrix4:

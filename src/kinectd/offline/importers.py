@@ -6,10 +6,14 @@ Formats:
   of a take (``aAA_sSS_eEE_vNN.json``: ``{"file_name", "skeletons": [[[x, y, z] x 20] x T],
   "label"}``, metres, each sensor's Kinect v1 skeleton space). The files carry no
   timestamps, no tracking states, and the views of one take have different frame counts
-  (each tracker dropped different frames). Alignment: every view is assumed to span the
-  same interval, at 30 fps for the longest one, so view c's frame i is stamped
-  ``i * T_max / T_c`` frame periods; every joint is marked tracked. The recording's metadata
-  says so (``alignment``).
+  (each tracker dropped different frames, or tracked the person over a different part of
+  the take). Alignment (:class:`NwUclaAlignment`): by default every view is placed on the
+  longest one's frames (30 fps) by the body's motion
+  (:func:`~kinectd.calibration.alignment.align_by_motion`: the rate and offset under which
+  the midline joints move rigidly together); or, ``stretch``, every view is assumed to span
+  the same interval, so view c's frame i is stamped ``i * T_max / T_c`` frame periods.
+  Every joint is marked tracked. The recording's metadata says how (``alignment``), with
+  each view's rate, offset and residual.
 - ``ntu``: NTU RGB+D ``.skeleton`` text files (Kinect v2, 25 joints with tracking states),
   one file per camera of a take (``SsssCcccPpppRrrrAaaa.skeleton``). Per frame: the body
   count, then per body a line of 10 values (id, 6 flags, lean x y, tracking state), the
@@ -35,12 +39,15 @@ import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
 from kinectd import __version__
+from kinectd.calibration.alignment import AlignmentParams, align_by_motion
+from kinectd.calibration.skeleton import CalibrationError
 from kinectd.fusion.types import SensorCalibration
 from kinectd.protocol.messages import (
     CalibrationMessage,
@@ -80,7 +87,16 @@ class ImportedTake:
     sensors: dict[str, SensorTrack]
 
 
-def load_nw_ucla(paths: Sequence[Path]) -> ImportedTake:
+class NwUclaAlignment(Enum):
+    """How views without timestamps are put on one timeline."""
+
+    MOTION = "motion"  # by the body's motion (kinectd.calibration.alignment)
+    STRETCH = "stretch"  # every view stretched over the same interval
+
+
+def load_nw_ucla(
+    paths: Sequence[Path], alignment: NwUclaAlignment = NwUclaAlignment.MOTION
+) -> ImportedTake:
     """The views of one NW-UCLA take (one file per sensor, named ``..._vNN.json``)."""
     takes: dict[str, list[tuple[str, Path]]] = {}
     for path in paths:
@@ -94,19 +110,53 @@ def load_nw_ucla(paths: Sequence[Path]) -> ImportedTake:
         )
     ((take, views),) = takes.items()
     raw = {view: _nw_ucla_skeletons(path) for view, path in sorted(views)}
-    longest = max(len(s) for s in raw.values())
+    if alignment is NwUclaAlignment.STRETCH:
+        index, how = _stretched(raw)
+    else:
+        index, how = _aligned_by_motion(raw)
+    start = min(float(i[0]) for i in index.values())
     sensors = {}
     for view, skeletons in raw.items():
-        # Every view spans the take: frame i of T_c is at i * T_max / T_c periods.
-        times = np.rint(np.arange(len(skeletons)) * (longest / len(skeletons)) * FRAME_PERIOD_NS)
+        times = np.rint((index[view] - start) * FRAME_PERIOD_NS).astype(np.int64)
         states = np.full(skeletons.shape[:2], TrackingState.TRACKED, dtype=np.uint8)
-        sensors[view] = SensorTrack(times.astype(np.int64), skeletons, states)
+        sensors[view] = SensorTrack(times, skeletons, states)
     counts = ", ".join(f"{v} {len(s)}" for v, s in raw.items())
-    alignment = (
-        f"no timestamps: views stretched over the same interval at 30 fps for the longest "
-        f"(frames: {counts}); no tracking states: every joint marked tracked"
+    text = f"no timestamps (frames: {counts}): {how}; no tracking states: every joint tracked"
+    return ImportedTake(f"nw-ucla {take}", text, sensors)
+
+
+def _stretched(raw: dict[str, FloatArray]) -> tuple[dict[str, FloatArray], str]:
+    """Every view spans the take: frame i of T_c is at i * T_max / T_c periods."""
+    longest = max(len(s) for s in raw.values())
+    index = {v: np.arange(len(s), dtype=np.float64) * (longest / len(s)) for v, s in raw.items()}
+    return index, "views stretched over the same interval at 30 fps for the longest"
+
+
+def _aligned_by_motion(raw: dict[str, FloatArray]) -> tuple[dict[str, FloatArray], str]:
+    """Every view placed on the longest one's frames by :func:`align_by_motion`."""
+    reference = max(raw, key=lambda v: len(raw[v]))
+    params = AlignmentParams()
+    index = {reference: np.arange(len(raw[reference]), dtype=np.float64)}
+    notes = []
+    for view, skeletons in raw.items():
+        if view == reference:
+            continue
+        try:
+            time_map = align_by_motion(raw[reference], skeletons, params)
+        except CalibrationError as exc:
+            raise TakeImportError(f"{view}: cannot be aligned with {reference}: {exc}") from exc
+        index[view] = time_map.reference_index(len(skeletons))
+        doubt = ", ambiguous: the motion does not fix it" if time_map.ambiguous(params) else ""
+        notes.append(
+            f"{view} at {time_map.rate:.2f} frames per frame from frame "
+            f"{time_map.offset_frames:.1f} ({time_map.residual_m * 1000:.0f} mm, next best "
+            f"{time_map.rival_residual_m * 1000:.0f} mm elsewhere{doubt})"
+        )
+    how = (
+        f"aligned by motion on {reference} (30 fps; the longest): {'; '.join(notes)} "
+        "(the midline joints' RMS after a rigid fit)"
     )
-    return ImportedTake(f"nw-ucla {take}", alignment, sensors)
+    return index, how
 
 
 def _nw_ucla_skeletons(path: Path) -> FloatArray:
