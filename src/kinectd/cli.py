@@ -159,6 +159,26 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "--every", type=int, default=15, help="use every n-th frame set (default 15)"
     )
     _add_config(board)
+    icp = cal_sub.add_parser(
+        "icp",
+        help="refine a calibrated config's poses by ICP of the body's depth (needs "
+        "kinectd[icp]: open3d)",
+    )
+    icp.add_argument("recording", type=Path, help="someone walking around, with depth")
+    icp.add_argument(
+        "--config",
+        type=Path,
+        required=True,
+        help="the calibrated config to start from (kinectd calibrate skeleton|board)",
+    )
+    icp.add_argument("--out", type=Path, required=True, help="the refined config to write")
+    icp.add_argument("--every", type=int, default=10, help="use every n-th frame set (default 10)")
+    icp.add_argument(
+        "--max-distance-mm",
+        type=float,
+        default=30.0,
+        help="correspondence distance of the finest ICP stage (default 30)",
+    )
 
 
 def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -418,9 +438,34 @@ def _import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate_icp(args: argparse.Namespace) -> int:
+    from kinectd.calibration.skeleton import CalibrationError
+    from kinectd.offline.refine import RefineRequest, run_refine
+
+    request = RefineRequest(
+        args.recording, args.out, every=args.every, max_distance_mm=args.max_distance_mm
+    )
+    try:
+        result = run_refine(request, _config(args.config))
+    except CalibrationError as exc:
+        log.error("no refined config written: %s", exc)
+        return 1
+    for name, r in zip(result.names, result.refinements, strict=True):
+        sys.stdout.write(
+            f"{name}: {r.reason}; fitness {r.fitness_before:.2f} -> {r.fitness_after:.2f}, "
+            f"moved {r.moved_deg:.2f} deg / {r.moved_mm:.0f} mm ({r.points} points)\n"
+        )
+    kept = len(result.names) - 1 - len(result.accepted)
+    verdict = "ok" if not kept else f"{kept} sensor(s) kept their input pose"
+    sys.stdout.write(f"{args.out}: written from {result.frame_sets} frame sets; {verdict}\n")
+    return 0
+
+
 def _calibrate(args: argparse.Namespace) -> int:
     if args.method == "board":
         return _calibrate_board(args)
+    if args.method == "icp":
+        return _calibrate_icp(args)
     from kinectd.calibration.skeleton import CalibrationError, SkeletonCalibrationParams
     from kinectd.config import load_config
     from kinectd.offline.calibrate import CalibrateRequest, run_calibrate

@@ -114,7 +114,7 @@ def run_calibrate(request: CalibrateRequest, cfg: Config | None) -> CalibrateRes
             s,
             position_m=None,
             target_m=None,
-            world_from_sensor=_rows(poses[s.name].world_from_sensor),
+            world_from_sensor=config_rows(poses[s.name].world_from_sensor),
         )
         for s in cfg.sensors
     )
@@ -129,7 +129,7 @@ def rig_for(recording: Path, cfg: Config) -> tuple[Config, str | None]:
     recorded = sensor_names(recording)
     if any(s.name in recorded for s in cfg.sensors):
         return cfg, None
-    identity = _rows(np.eye(4))
+    identity = config_rows(np.eye(4))
     sensors = tuple(
         SensorConfig(name, SensorDriver.REPLAY, world_from_sensor=identity) for name in recorded
     )
@@ -142,8 +142,9 @@ def rig_for(recording: Path, cfg: Config) -> tuple[Config, str | None]:
     return dataclasses.replace(cfg, sensors=sensors), note
 
 
-def _rows(m: FloatArray) -> Matrix4:
-    # Re-orthonormalised to the precision the config's rigidity check asks for.
+def config_rows(m: FloatArray) -> Matrix4:
+    """A 4 x 4 pose as the config's ``world_from_sensor`` rows, re-orthonormalised to the
+    precision the config's rigidity check asks for."""
     u, _, vt = np.linalg.svd(m[:3, :3])
     out = np.eye(4)
     out[:3, :3], out[:3, 3] = u @ vt, m[:3, 3]
@@ -245,7 +246,7 @@ def run_calibrate_board(request: BoardRequest, cfg: Config) -> BoardResult:
             position_m=None,
             target_m=None,
             # The board gives the RGB camera's pose; the sensor frame is the depth camera's.
-            world_from_sensor=_rows(world_from_rgb @ cal.rgb_from_depth),
+            world_from_sensor=config_rows(world_from_rgb @ cal.rgb_from_depth),
         )
         for s, cal, world_from_rgb in zip(
             cfg.sensors, calibrations, result.world_from_camera, strict=True
