@@ -85,7 +85,10 @@ def test_an_imported_csv_take_calibrates_fuses_and_evaluates_without_depth(
     args = ["fuse", str(imported), "--out", str(fused), "--extrinsics-from-config"]
     assert main([*args, "--config", str(calibrated)]) == 0
     report_path = tmp_path / "report.json"
-    assert main(["evaluate", str(fused), "--json", str(report_path)]) == 0
+    plots = tmp_path / "plots"
+    assert main(["evaluate", str(fused), "--json", str(report_path), "--plots", str(plots)]) == 0
+    # No truth: no per-joint error plot, the other two are there.
+    assert sorted(p.name for p in plots.iterdir()) == ["bone_lengths.png", "sources.png"]
     report = json.loads(report_path.read_text())
     methods = report["methods"]
     assert "mpjpe_m" not in methods["unified"]  # an import has no ground truth

@@ -227,6 +227,9 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     ev.add_argument("fused", type=Path)
     ev.add_argument("--json", type=Path, default=None, help="write the report as JSON")
     ev.add_argument("--plots", type=Path, default=None, help="write PNG plots into this folder")
+    ev.add_argument(
+        "--html", type=Path, default=None, help="write tables and plots as one HTML page"
+    )
 
     tune = sub.add_parser("tune", help="grid search of the fusion weights over recordings")
     tune.add_argument("recordings", type=Path, nargs="+")
@@ -350,13 +353,21 @@ def _fuse(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from kinectd.offline.evaluate import evaluate, format_table, write_json, write_plots
+    from kinectd.offline.evaluate import (
+        evaluate,
+        format_table,
+        write_html,
+        write_json,
+        write_plots,
+    )
 
     report, aligned = evaluate(args.fused)
     if args.json is not None:
         write_json(report, args.json)
     if args.plots is not None:
         write_plots(aligned, args.plots)
+    if args.html is not None:
+        write_html(report, aligned, args.html)
     sys.stdout.write(format_table(report))
     return 0
 

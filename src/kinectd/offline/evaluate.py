@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import tempfile
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kinectd.evaluation import plots
+from kinectd.evaluation.html import PlotImage, render_html
 from kinectd.evaluation.metrics import bone_lengths_m, per_joint_error_m
 from kinectd.evaluation.report import SENSOR_PREFIX, MethodSeries, build_report
 from kinectd.fusion.types import UnifiedSkeleton
@@ -235,25 +237,58 @@ def write_json(report: Mapping[str, Any], out: Path) -> None:
 
 
 def write_plots(aligned: Aligned, out_dir: Path) -> list[Path]:
-    shown = [UNIFIED, *(SENSOR_PREFIX + s for s in aligned.sensors)]
-    lengths = {n: bone_lengths_m(aligned.methods[n].positions_m) for n in shown}
+    """``bone_lengths.png``, ``joint_errors.png`` (only when some method has ground truth:
+    an imported take has none) and ``sources.png`` in ``out_dir`` (created if needed)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    times_s = aligned.times_s - aligned.times_s[0]
+    lengths = {
+        n: bone_lengths_m(aligned.methods[n].positions_m)
+        for n in [UNIFIED, *(SENSOR_PREFIX + s for s in aligned.sensors)]
+    }
     per_joint = {
         n: per_joint_error_m(s.positions_m, s.truth_m)
         for n, s in aligned.methods.items()
         if s.truth_m is not None and not n.startswith(SENSOR_PREFIX)
     }
-    return plots.write_plots(
-        out_dir,
-        times_s=aligned.times_s - aligned.times_s[0],
-        bone_lengths_m=lengths,
-        ideal_m=aligned.ideal_m,
-        bone_names=[KINECT_V1.bone_name(c) for _, c in KINECT_V1.bones],
-        per_joint_m=per_joint,
-        joint_names=list(KINECT_V1.joints),
-        source=aligned.source,
-        sensor_names=list(aligned.sensors),
-        weights=aligned.weights,
+    sensors = list(aligned.sensors)
+    joints = list(KINECT_V1.joints)
+    bones = [KINECT_V1.bone_name(c) for _, c in KINECT_V1.bones]
+    paths = [
+        plots.plot_bone_lengths(
+            times_s,
+            lengths,
+            aligned.ideal_m,
+            bones,
+            out_dir / "bone_lengths.png",
+            sensor_names=sensors,
+        )
+    ]
+    if per_joint:
+        paths.append(
+            plots.plot_joint_errors(
+                per_joint, joints, out_dir / "joint_errors.png", sensor_names=sensors
+            )
+        )
+    paths.append(
+        plots.plot_sources(
+            times_s, aligned.source, sensors, joints, out_dir / "sources.png", aligned.weights
+        )
     )
+    return paths
+
+
+def html_plots(aligned: Aligned) -> list[PlotImage]:
+    """The plots of :func:`write_plots` as PNG bytes, for the HTML page."""
+    # The plot functions write files; a private folder keeps them out of the user's way.
+    with tempfile.TemporaryDirectory(prefix="kinectd-html-") as tmp:
+        return [PlotImage(p.stem, p.read_bytes()) for p in write_plots(aligned, Path(tmp))]
+
+
+def write_html(report: Mapping[str, Any], aligned: Aligned, out: Path) -> None:
+    """The report and its plots as one self-contained HTML page (built before writing)."""
+    page = render_html(report, html_plots(aligned))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(page, encoding="utf-8")
 
 
 def _cell(value: object, scale: float, digits: int) -> str:

@@ -1,0 +1,376 @@
+"""``kinectd evaluate --html``: one self-contained page, rendered by real headless Chromium.
+
+The page of a short simulated take is loaded in Debian's ``chromium``: the DOM it renders must
+hold the report's numbers (checked against the JSON written by the same run), every plot
+must decode to its PNG's width, and a screenshot must show each plot where the DOM says it
+is (correlation of the screenshot's pixels with the PNG). A take imported from CSV (no
+ground truth) gets a page that says so, without the ground-truth columns.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import io
+import json
+import math
+import subprocess
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from html.parser import HTMLParser
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from PIL import Image
+
+from kinectd.cli import main
+from kinectd.config import Config
+from kinectd.evaluation.html import METHOD_COLUMNS, PlotImage, render_html
+from kinectd.offline.simulate import SimulateRequest, run_simulate
+from kinectd.protocol.codec import decode
+from kinectd.protocol.messages import frame_from_envelope
+from kinectd.recording.mcap_file import read_recording
+from kinectd.skeleton.topology import KINECT_V1
+
+CHROMIUM = Path("/usr/bin/chromium")
+needs_chromium = pytest.mark.skipif(
+    not CHROMIUM.exists(), reason="Debian's chromium is not installed (./dev setup installs it)"
+)
+WIDTH_PX = 1200
+
+
+# --------------------------------------------------------------------------- the DOM
+
+
+@dataclass
+class Cell:
+    text: str
+    classes: set[str]
+
+
+@dataclass
+class Table:
+    classes: set[str]
+    header: list[str] = field(default_factory=list)
+    rows: list[list[Cell]] = field(default_factory=list)
+
+
+@dataclass
+class Img:
+    attrs: dict[str, str]
+
+
+class PageParser(HTMLParser):
+    """Tables (header and cells), images, every src/href and the visible text."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tables: list[Table] = []
+        self.images: list[Img] = []
+        self.links: list[str] = []
+        self.tags: list[str] = []
+        self.body: dict[str, str] = {}
+        self.text: list[str] = []
+        self._cell: Cell | None = None
+        self._in_head_row = False
+        self._skip = 0
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        a = {k: v or "" for k, v in attrs}
+        self.tags.append(tag)
+        self.links.extend(a[k] for k in ("src", "href") if k in a)
+        if tag in ("script", "style"):
+            self._skip += 1
+        elif tag == "body":
+            self.body = a
+        elif tag == "table":
+            self.tables.append(Table(set(a.get("class", "").split())))
+        elif tag == "thead":
+            self._in_head_row = True
+        elif tag == "tbody":
+            self._in_head_row = False
+        elif tag == "tr" and not self._in_head_row and self.tables:
+            self.tables[-1].rows.append([])
+        elif tag in ("td", "th"):
+            self._cell = Cell("", set(a.get("class", "").split()))
+        elif tag == "img":
+            self.images.append(Img(a))
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag in ("script", "style"):
+            self._skip -= 1
+        elif tag in ("td", "th") and self._cell is not None and self.tables:
+            table = self.tables[-1]
+            if self._in_head_row:
+                table.header.append(self._cell.text.strip())
+            elif table.rows:
+                table.rows[-1].append(Cell(self._cell.text.strip(), self._cell.classes))
+            self._cell = None
+
+    def handle_data(self, data: str) -> None:
+        if self._skip:
+            return
+        self.text.append(data)
+        if self._cell is not None:
+            self._cell.text += data
+
+    def table(self, css_class: str) -> Table:
+        found = [t for t in self.tables if css_class in t.classes]
+        assert len(found) == 1, f"expected one table.{css_class}, found {len(found)}"
+        return found[0]
+
+    @property
+    def visible_text(self) -> str:
+        return " ".join(" ".join(self.text).split())
+
+
+def parse(page: str) -> PageParser:
+    parser = PageParser()
+    parser.feed(page)
+    parser.close()
+    return parser
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@dataclass(frozen=True)
+class Evaluated:
+    html: Path
+    report: dict[str, Any]
+
+
+def _evaluate(fused: Path, folder: Path) -> Evaluated:
+    page, js = folder / "report.html", folder / "report.json"
+    assert main(["evaluate", str(fused), "--json", str(js), "--html", str(page)]) == 0
+    return Evaluated(page, json.loads(js.read_text()))
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    rec = tmp_path_factory.mktemp("html_take") / "take.mcap"
+    run_simulate(
+        SimulateRequest("builtin:walk_circle", rec, seconds=1.5, seed=3, with_rgb=False),
+        Config(),
+    )
+    return rec
+
+
+@pytest.fixture(scope="module")
+def simulated(take: Path, tmp_path_factory: pytest.TempPathFactory) -> Evaluated:
+    folder = tmp_path_factory.mktemp("html_simulated")
+    fused = folder / "take.fused.mcap"
+    assert main(["fuse", str(take), "--out", str(fused)]) == 0
+    return _evaluate(fused, folder)
+
+
+def _write_csv(recording: Path, out: Path) -> None:
+    """The takes' skeletons as the documented ``kinectd import csv`` rows (no truth)."""
+    with out.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["time_s", "sensor", "joint", "x_m", "y_m", "z_m", "state"])
+        for rec in read_recording(recording, topics=["frame."]):
+            frame = frame_from_envelope(decode(rec.parts))
+            for j, name in enumerate(KINECT_V1.joints):
+                if np.isfinite(frame.joints_m[j]).all():
+                    xyz = [f"{v:.5f}" for v in frame.joints_m[j]]
+                    t = f"{frame.host_ts_ns / 1e9:.6f}"
+                    writer.writerow([t, frame.sensor, name, *xyz, int(frame.states[j])])
+
+
+@pytest.fixture(scope="module")
+def imported(take: Path, tmp_path_factory: pytest.TempPathFactory) -> Evaluated:
+    folder = tmp_path_factory.mktemp("html_imported")
+    _write_csv(take, folder / "take.csv")
+    rec, fused = folder / "imported.mcap", folder / "imported.fused.mcap"
+    assert main(["import", "csv", str(folder / "take.csv"), "--out", str(rec)]) == 0
+    config = folder / "geometric.toml"  # no RGB in an import: no faces to detect
+    config.write_text('[fusion.facing]\ndetector = "geometric"\n')
+    args = ["fuse", str(rec), "--out", str(fused), "--extrinsics-from-config"]
+    assert main([*args, "--config", str(config)]) == 0
+    return _evaluate(fused, folder)
+
+
+# --------------------------------------------------------------------------- chromium
+
+
+def _chromium(profile: Path, *args: str) -> str:
+    # --hide-scrollbars: the same layout width for the DOM dump and the screenshot.
+    cmd = [
+        str(CHROMIUM),
+        "--headless",
+        "--no-sandbox",  # CI runs as root
+        "--disable-gpu",
+        "--hide-scrollbars",
+        f"--user-data-dir={profile}",
+        *args,
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout
+
+
+@dataclass(frozen=True)
+class Rendered:
+    dom: PageParser
+    screenshot: npt.NDArray[np.uint8]  # (H, W) grey levels of the whole page
+
+
+@pytest.fixture(scope="module")
+def rendered(simulated: Evaluated, tmp_path_factory: pytest.TempPathFactory) -> Rendered:
+    folder = tmp_path_factory.mktemp("chromium")
+    url = simulated.html.resolve().as_uri()
+    dom = parse(_chromium(folder / "profile", f"--window-size={WIDTH_PX},2000", "--dump-dom", url))
+    height = int(dom.body["data-page-height"])
+    shot = folder / "page.png"
+    _chromium(folder / "profile", f"--window-size={WIDTH_PX},{height}", f"--screenshot={shot}", url)
+    with Image.open(shot) as im:
+        return Rendered(dom, np.asarray(im.convert("L")))
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _png(img: Img) -> bytes:
+    prefix = "data:image/png;base64,"
+    assert img.attrs["src"].startswith(prefix)
+    return base64.b64decode(img.attrs["src"][len(prefix) :], validate=True)
+
+
+def _value(cell: Cell) -> float | None:
+    return None if cell.text == "\u2013" else float(cell.text)
+
+
+def _check_methods_table(table: Table, report: dict[str, Any]) -> None:
+    """Every cell is the report's value as shown; the highlighted cells are the minima."""
+    methods = report["methods"]
+    shown = [c for c in METHOD_COLUMNS if c.label in table.header]
+    assert [r[0].text.split(" ")[0] for r in table.rows] == list(methods)
+    for k, col in enumerate(shown, start=1):
+        expected = [methods[n].get(col.key) for n in methods]
+        for row, want in zip(table.rows, expected, strict=True):
+            got = _value(row[k])
+            if want is None:
+                assert got is None
+            else:
+                assert got == pytest.approx(want * col.scale, abs=0.51 * 10**-col.digits)
+        best = min(v for v in expected if v is not None)
+        flagged = [("best" in row[k].classes) for row in table.rows]
+        assert flagged == [v is not None and v == best for v in expected], col.key
+
+
+def _correlation(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> float:
+    a, b = a - a.mean(), b - b.mean()
+    return float((a * b).sum() / math.sqrt((a * a).sum() * (b * b).sum()))
+
+
+def _painted(img: Img, screenshot: npt.NDArray[np.uint8]) -> Iterator[float]:
+    """Correlation of the screenshot's pixels at the image's place with the PNG, both
+    reduced 4x (browsers and PIL scale differently), at offsets 0 and 40 px down."""
+    x, y, w, h = (int(v) for v in img.attrs["data-rect"].split(","))
+    size = (w // 4, h // 4)
+    with Image.open(io.BytesIO(_png(img))) as im:
+        ref = np.asarray(im.convert("L").resize(size, Image.Resampling.BOX), dtype=np.float64)
+    page = Image.fromarray(screenshot)
+    for dy in (0, 40):
+        box = (x + 1, y + 1 + dy, x + w - 1, y + h - 1 + dy)  # inside the 1 px border
+        crop = page.crop(box).resize(size, Image.Resampling.BOX)
+        yield _correlation(np.asarray(crop, dtype=np.float64), ref)
+
+
+# --------------------------------------------------------------------------- tests
+
+
+def test_the_page_is_self_contained_with_the_three_plots(simulated: Evaluated) -> None:
+    page = parse(simulated.html.read_text(encoding="utf-8"))
+    assert not {"link", "iframe", "object", "embed"} & set(page.tags)
+    assert all(link.startswith("data:image/png;base64,") for link in page.links)
+    assert [i.attrs["alt"] for i in page.images] == ["bone_lengths", "joint_errors", "sources"]
+    for img in page.images:
+        with Image.open(io.BytesIO(_png(img))) as im:
+            im.load()
+            assert im.size == (int(img.attrs["width"]), int(img.attrs["height"]))
+
+
+def test_the_static_tables_hold_the_json_reports_numbers(simulated: Evaluated) -> None:
+    page = parse(simulated.html.read_text(encoding="utf-8"))
+    table = page.table("methods")
+    assert table.header == ["method", *(c.label for c in METHOD_COLUMNS)]
+    _check_methods_table(table, simulated.report)
+
+
+@needs_chromium
+def test_chromium_renders_the_tables_with_the_reports_numbers(
+    simulated: Evaluated, rendered: Rendered
+) -> None:
+    dom, report = rendered.dom, simulated.report
+    _check_methods_table(dom.table("methods"), report)
+    joints = dom.table("per_joint_mpjpe_m")
+    assert [r[0].text for r in joints.rows] == list(KINECT_V1.joints)
+    column = joints.header.index("unified")
+    unified = report["methods"]["unified"]["per_joint_mpjpe_m"]
+    for row in joints.rows:
+        assert _value(row[column]) == pytest.approx(100 * unified[row[0].text], abs=0.051)
+    bones = dom.table("bone_length_abs_dev_m")
+    assert len(bones.rows) == len(KINECT_V1.bones)
+    assert f"{report['frames']}" in dom.visible_text
+
+
+@needs_chromium
+def test_chromium_decodes_and_paints_every_plot(rendered: Rendered) -> None:
+    dom = rendered.dom
+    assert dom.body["data-images"] == dom.body["data-images-decoded"] == "3"
+    for img in dom.images:
+        with Image.open(io.BytesIO(_png(img))) as im:
+            assert int(img.attrs["data-natural-width"]) == im.width
+        at_place, shifted = _painted(img, rendered.screenshot)
+        # Measured: 0.95-1.0 in place, <= 0.6 shifted by 40 px.
+        assert at_place > 0.9, img.attrs["alt"]
+        assert shifted < at_place - 0.2, img.attrs["alt"]
+    # Not blank: text, the highlighted cells and the plots give thousands of grey levels.
+    assert len(np.unique(rendered.screenshot)) > 100
+
+
+def test_a_take_without_ground_truth_says_so(imported: Evaluated) -> None:
+    assert "mpjpe_m" not in imported.report["methods"]["unified"]
+    page = parse(imported.html.read_text(encoding="utf-8"))
+    assert "This recording has no ground truth" in page.visible_text
+    table = page.table("methods")
+    assert "MPJPE (cm)" not in table.header
+    assert "swaps (%)" not in table.header
+    assert "bone dev (mm)" in table.header
+    assert "jitter (m/s\u00b2)" in table.header
+    _check_methods_table(table, imported.report)
+    assert not [t for t in page.tables if "per_joint_mpjpe_m" in t.classes]
+    assert [i.attrs["alt"] for i in page.images] == ["bone_lengths", "sources"]
+
+
+def test_report_strings_are_escaped() -> None:
+    report = {
+        "frames": 1,
+        "recording": "/takes/<script>alert(1)</script>&.mcap",
+        "sensors": ['k"0'],
+        "methods": {"<b>odd</b>": {"jitter_m_s2": 1.0}},
+    }
+    page = render_html(report)
+    assert "<script>alert" not in page
+    assert "<b>odd" not in page
+    parsed = parse(page)
+    assert "<b>odd</b>" in [r[0].text for r in parsed.table("methods").rows]
+    assert "/takes/<script>alert(1)</script>&.mcap" in parsed.visible_text
+
+
+def test_a_plot_that_is_not_png_is_named() -> None:
+    with pytest.raises(ValueError, match="plot 'sources': expected PNG bytes"):
+        render_html({"frames": 0, "methods": {}}, [PlotImage("sources", b"GIF89a...")])
+
+
+def test_a_bad_recording_exits_1_and_writes_no_page(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file")
+    page = tmp_path / "out" / "report.html"
+    assert main(["evaluate", str(bad), "--html", str(page)]) == 1
+    assert not page.exists()
