@@ -2,10 +2,11 @@
 
 For each take (built-in circle walk, four sensors on the 2.5 m ring, the simulator's Kinect
 tracker, no RGB): ``kinectd calibrate skeleton`` with the default bounds, then every
-sensor's rotation error (degrees) and position error (cm) against the simulated rig. The
-issue's targets for this method: 2 degrees and 3 cm.
+sensor's rotation error (degrees) and position error (cm) against the simulated rig; with
+``--icp``, also after ``kinectd calibrate icp`` from that result (needs kinectd[icp]). The
+issue's targets for the skeleton method: 2 degrees and 3 cm.
 
-Usage: python bench/calibration.py [--seeds 2 3 4] [--seconds 6 8]
+Usage: python bench/calibration.py [--seeds 2 3 4] [--seconds 6 8] [--icp]
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 from kinectd.calibration.skeleton import CalibrationError
 from kinectd.config import Config, load_config
 from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
+from kinectd.offline.refine import RefineRequest, run_refine
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 
 
@@ -35,10 +37,18 @@ def errors(truth: Config, got: Config) -> list[tuple[float, float]]:
     return out
 
 
+def print_row(take: str, got: Config) -> None:
+    errs = errors(Config(), got)[1:]
+    rot = " / ".join(f"{a:.2f}°" for a, _ in errs)
+    pos = " / ".join(f"{d:.1f} cm" for _, d in errs)
+    print(f"| {take} | {rot} | {pos} |")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[2, 3, 4])
     p.add_argument("--seconds", type=float, nargs="+", default=[6.0, 8.0])
+    p.add_argument("--icp", action="store_true", help="also refine by ICP")
     args = p.parse_args()
     print(f"machine: {os.cpu_count()} cores")
     print("| take | sensors k1 / k2 / k3: rotation error | position error |")
@@ -57,10 +67,11 @@ def main() -> int:
                 except CalibrationError as exc:
                     print(f"| {seconds:g} s, seed {seed} | refused: {exc} | |")
                     continue
-                errs = errors(Config(), load_config(out))[1:]
-                rot = " / ".join(f"{a:.2f}°" for a, _ in errs)
-                pos = " / ".join(f"{d:.1f} cm" for _, d in errs)
-                print(f"| {seconds:g} s, seed {seed} | {rot} | {pos} |")
+                print_row(f"{seconds:g} s, seed {seed}", load_config(out))
+                if args.icp:
+                    refined = Path(tmp) / "refined.toml"
+                    run_refine(RefineRequest(rec, refined), load_config(out))
+                    print_row(f"{seconds:g} s, seed {seed}, + icp", load_config(refined))
     return 0
 
 

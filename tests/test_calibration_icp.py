@@ -142,3 +142,23 @@ def test_a_recording_without_depth_writes_nothing(
     assert not out.exists()
     assert "no refined config written" in caplog.text
     assert f"{rec}: k0's frames carry no depth" in caplog.text
+
+
+@pytest.mark.slow
+def test_skeleton_calibration_then_icp_meets_the_skeleton_targets(tmp_path: Path) -> None:
+    # Issue 6's targets for the skeleton method are 2 deg / 3 cm; the skeleton fit alone
+    # leaves 0.4-0.9 deg / 1.4-3.2 cm on this take (bench/calibration.py), ICP 0.2-0.4 deg /
+    # 0.7-2.0 cm.
+    rec = tmp_path / "walk.mcap"
+    run_simulate(
+        SimulateRequest("builtin:walk_circle", rec, seconds=8.0, seed=3, with_rgb=False),
+        Config(),
+    )
+    skeleton, refined = tmp_path / "skeleton.toml", tmp_path / "refined.toml"
+    assert main(["calibrate", "skeleton", str(rec), "--out", str(skeleton)]) == 0
+    args = ["calibrate", "icp", str(rec), "--config", str(skeleton), "--out", str(refined)]
+    assert main(args) == 0
+    truth = [s.calibration().world_from_sensor for s in Config().sensors]
+    got = [s.calibration().world_from_sensor for s in load_config(refined).sensors]
+    errors = [pose_difference(g, t) for g, t in zip(got, truth, strict=True)]
+    assert all(angle_deg < 2.0 and shift_mm < 30.0 for angle_deg, shift_mm in errors), errors
