@@ -58,9 +58,11 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check-config", help="load and validate a config file")
     check.add_argument("path", type=Path, nargs="?", default=None)
     _add_offline(sub)
+    _add_export(sub)
     _add_calibration(sub)
     cli_live.add_parsers(sub)
     _add_tools(sub)
+    _add_view(sub)
     return p
 
 
@@ -68,6 +70,37 @@ def _add_config(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config", type=Path, default=None, help="config.toml (default: built-in defaults)"
     )
+
+
+def _add_view(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    view = sub.add_parser(
+        "view",
+        help="3-D view (rerun) of a recording or the live pipeline: point clouds, skeletons, "
+        "frusta, facing sensors (pip install 'kinectd[viewer]')",
+    )
+    view.add_argument("recording", type=Path, nargs="?", default=None, metavar="FILE")
+    view.add_argument("--live", action="store_true", help="the running pipeline (its config)")
+    view.add_argument("--save", type=Path, default=None, metavar="OUT.rrd", help="write an .rrd")
+    view.add_argument(
+        "--web", action="store_true", help="serve the web viewer (default without a display)"
+    )
+    view.add_argument(
+        "--spawn", action="store_true", help="start the native viewer (default with a display)"
+    )
+    view.add_argument("--web-port", type=int, default=9090, help="--web: HTTP port (default 9090)")
+    view.add_argument("--grpc-port", type=int, default=9876, help="--web: data port (default 9876)")
+    view.add_argument("--every", type=int, default=1, help="every n-th frame set (default 1)")
+    view.add_argument("--step", type=int, default=4, help="every n-th depth pixel (default 4)")
+    view.add_argument("--max-points", type=int, default=20_000, help="per cloud (default 20000)")
+    view.add_argument(
+        "--frames",
+        type=Path,
+        default=None,
+        help="a fused FILE: the recording holding its depth images (default: the one it was "
+        "fused from)",
+    )
+    view.add_argument("--seconds", type=float, default=None, help="--live: stop after this long")
+    _add_config(view)
 
 
 def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -83,6 +116,39 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
     info = sub.add_parser("info", help="channels, durations, rates and drops of a recording")
     info.add_argument("recording", type=Path)
+
+
+def _add_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    exp = sub.add_parser(
+        "export", help="a fused recording -> motion files for other tools (at least one output)"
+    )
+    exp.add_argument("fused", type=Path, help="fused recording (kinectd fuse --out)")
+    exp.add_argument(
+        "--method", default="unified", help="which skeleton.<method> to export (default unified)"
+    )
+    # One optional --FORMAT OUT per format (listed in _EXPORT_OUTPUTS); any number of them.
+    outputs = exp.add_argument_group("outputs")
+    outputs.add_argument("--bvh", type=Path, default=None, metavar="OUT.bvh", help="BVH motion")
+    outputs.add_argument(
+        "--csv", type=Path, default=None, metavar="OUT.csv", help="a row per frame and joint"
+    )
+    outputs.add_argument(
+        "--c3d", type=Path, default=None, metavar="OUT.c3d", help="C3D points (kinectd[export])"
+    )
+    bvh = exp.add_argument_group("BVH options")
+    bvh.add_argument(
+        "--naming",
+        choices=["kinect", "humanoid"],
+        default="kinect",
+        help="joint names: Kinect v1, or Hips/LeftUpLeg/... that retargeters map (default kinect)",
+    )
+    bvh.add_argument(
+        "--bvh-rest",
+        choices=["tpose", "identity"],
+        default="tpose",
+        help="rest pose: T-pose, or every bone along +Y (channels = live orientations)",
+    )
+    bvh.add_argument("--bvh-units", choices=["cm", "m"], default="cm", help="default cm")
 
 
 def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -302,6 +368,7 @@ def _config(path: Path | None) -> Config:
 
 def _simulate(args: argparse.Namespace) -> int:
     from kinectd.offline.simulate import SimulateRequest, run_simulate
+    from kinectd.progress import terminal_progress
     from kinectd.recording.mcap_file import Compression
 
     request = SimulateRequest(
@@ -314,7 +381,8 @@ def _simulate(args: argparse.Namespace) -> int:
         with_rgb=not args.no_rgb,
         compression=Compression(args.compression),
     )
-    result = run_simulate(request, _config(args.config))
+    with terminal_progress("simulate") as progress:
+        result = run_simulate(request, _config(args.config), progress)
     sys.stdout.write(
         f"{args.out}: {result.captures} captures, {result.seconds:.2f} s simulated "
         f"in {result.wall_s:.1f} s\n"
@@ -328,6 +396,7 @@ def _fuse(args: argparse.Namespace) -> int:
     from kinectd.fusion.params import FusionMode
     from kinectd.offline.fuse import FuseRequest, run_fuse
     from kinectd.profile import load_actor_profile, resolve_profile_path
+    from kinectd.progress import terminal_progress
     from kinectd.vision.faces import HaarFaceDetector
 
     cfg = _config(args.config)
@@ -343,7 +412,8 @@ def _fuse(args: argparse.Namespace) -> int:
         if args.extrinsics_from_config
         else None,
     )
-    result = run_fuse(request, HaarFaceDetector())
+    with terminal_progress("fuse") as progress:
+        result = run_fuse(request, HaarFaceDetector(), progress)
     sys.stdout.write(
         f"{args.out}: {result.frame_sets} frame sets from {result.frames_read} frames in "
         f"{result.wall_s:.1f} s ({result.sets_per_s:.0f} sets/s), "
@@ -427,6 +497,7 @@ def _import(args: argparse.Namespace) -> int:
         load_nw_ucla,
         write_take,
     )
+    from kinectd.progress import terminal_progress
 
     try:
         if args.format == "nw-ucla":
@@ -441,7 +512,8 @@ def _import(args: argparse.Namespace) -> int:
     except TakeImportError as exc:
         log.error("nothing written: %s", exc)
         return 1
-    frames = write_take(take, args.out)
+    with terminal_progress("import") as progress:
+        frames = write_take(take, args.out, progress)
     sys.stdout.write(
         f"{args.out}: {frames} frames of {len(take.sensors)} sensors "
         f"({', '.join(take.sensors)}) from {take.source}; {take.alignment}\n"
@@ -569,10 +641,124 @@ def _motor(args: argparse.Namespace) -> int:
     return 0
 
 
+_EXPORT_OUTPUTS = ("bvh", "csv", "c3d")  # the --FORMAT options of kinectd export
+
+
+def _export(args: argparse.Namespace) -> int:
+    given = [f for f in _EXPORT_OUTPUTS if getattr(args, f) is not None]
+    if not given:
+        raise ValueError(
+            "kinectd export: no output given; expected one or more of "
+            + ", ".join(f"--{f} OUT.{f}" for f in _EXPORT_OUTPUTS)
+        )
+    _check_table_outputs(args)
+    if args.bvh is not None:
+        _export_bvh(args)
+    for fmt in ("csv", "c3d"):
+        if getattr(args, fmt) is not None:
+            _export_table(args, fmt)
+    return 0
+
+
+def _check_table_outputs(args: argparse.Namespace) -> None:
+    from kinectd.offline.export_tables import check_outputs
+
+    check_outputs(args.fused, args.csv, args.c3d)  # before any output is written
+
+
+def _export_table(args: argparse.Namespace, fmt: str) -> None:
+    from kinectd.offline.export_tables import write_c3d, write_csv
+    from kinectd.progress import terminal_progress
+
+    out: Path = getattr(args, fmt)
+    with terminal_progress(f"export {fmt}") as progress:
+        result = (write_csv if fmt == "csv" else write_c3d)(args.fused, out, args.method, progress)
+    rate = f" at {result.rate_hz:.2f} Hz" if result.rate_hz is not None else ""
+    sys.stdout.write(
+        f"{out}: {result.skeletons} skeletons of skeleton.{args.method} as {result.frames} "
+        f"frames{rate}\n"
+    )
+
+
+def _export_bvh(args: argparse.Namespace) -> None:
+    from kinectd.export.bvh import BvhNaming, BvhRest, BvhUnits
+    from kinectd.offline.export import BvhOptions, export_bvh
+
+    options = BvhOptions(BvhNaming(args.naming), BvhRest(args.bvh_rest), BvhUnits(args.bvh_units))
+    result = export_bvh(args.fused, args.bvh, args.method, options)
+    sys.stdout.write(
+        f"{args.bvh}: {result.frames} frames of skeleton.{args.method} at "
+        f"{1.0 / result.frame_time_s:.2f} fps, {args.naming} naming\n"
+    )
+
+
 def _info(args: argparse.Namespace) -> int:
     from kinectd.offline.info import format_info, recording_info
 
     sys.stdout.write(format_info(recording_info(args.recording)))
+    return 0
+
+
+def _view_problem(args: argparse.Namespace) -> str | None:
+    if (args.recording is None) == (not args.live):
+        return "give a recording FILE or --live (one of them)"
+    if sum([args.save is not None, args.web, args.spawn]) > 1:
+        return "--save, --web and --spawn exclude each other"
+    if args.every < 1 or args.step < 1 or args.max_points < 0:
+        return "--every and --step must be >= 1, --max-points >= 0"
+    return None
+
+
+def _view(args: argparse.Namespace) -> int:
+    import contextlib
+    import os
+    import time
+
+    from kinectd.offline.view import ViewRequest, run_view
+    from kinectd.recording.mcap_file import read_metadata
+    from kinectd.viewer.rerun_log import (
+        Sink,
+        SinkKind,
+        ViewerUnavailableError,
+        open_logger,
+        require_rerun,
+    )
+    from kinectd.viewer.scene import SceneParams
+
+    problem = _view_problem(args)
+    if problem is None:
+        try:
+            require_rerun()
+        except ViewerUnavailableError as exc:
+            problem = str(exc)
+    if problem is not None:
+        log.error("view: %s", problem)
+        return 1
+    display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    kind = (
+        SinkKind.SAVE if args.save else SinkKind.WEB if args.web or not display else SinkKind.SPAWN
+    )
+    sink = Sink(kind, args.save, args.web_port, args.grpc_port)
+    params = SceneParams(step_px=args.step, max_points=args.max_points)
+    if args.live:
+        return cli_live.view_live(args, sink, params)
+    read_metadata(args.recording)  # not a recording: fail before the .rrd is made
+    logger, url = open_logger(sink)
+    if url is not None:
+        sys.stdout.write(f"web viewer: {url}\n")
+        sys.stdout.flush()
+    try:
+        result = run_view(ViewRequest(args.recording, args.frames, args.every, params), logger)
+        sys.stdout.write(f"{result.frame_sets} frame sets logged in {result.wall_s:.1f} s\n")
+        if kind is SinkKind.WEB:
+            # The web viewer is served by this process: keep it up until Ctrl-C.
+            sys.stdout.write("serving the web viewer until Ctrl-C\n")
+            sys.stdout.flush()
+            with contextlib.suppress(KeyboardInterrupt):
+                while True:
+                    time.sleep(1.0)
+    finally:
+        logger.close()
     return 0
 
 
@@ -586,6 +772,8 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "calibrate": _calibrate,
     "import": _import,
     "info": _info,
+    "view": _view,
+    "export": _export,
     "devices": _devices,
     **cli_live.COMMANDS,
     "tilt": _motor,

@@ -24,6 +24,8 @@ if TYPE_CHECKING:
     from kinectd.config import Config
     from kinectd.protocol.messages import SkeletonMessage
     from kinectd.transport import Publisher, Transport
+    from kinectd.viewer.rerun_log import Sink
+    from kinectd.viewer.scene import SceneParams
 
 log = logging.getLogger("kinectd")
 
@@ -418,6 +420,44 @@ def _listen(args: argparse.Namespace) -> int:
             count += 1
     finally:
         transport.close()
+    return 0
+
+
+def view_live(args: argparse.Namespace, sink: Sink, params: SceneParams) -> int:
+    """``kinectd view --live``: the configured capture endpoints' frames and the fusion
+    worker's unified skeletons, logged as they come until Ctrl-C (or ``--seconds``)."""
+    from kinectd.config import capture_endpoint
+    from kinectd.viewer.live import TOPICS, LiveViewer, run_live
+    from kinectd.viewer.rerun_log import open_logger
+
+    cfg = _config(args.config)
+    endpoints = [
+        *(capture_endpoint(cfg.sensors, i) for i in range(len(cfg.sensors))),
+        cfg.service.skeleton_endpoint,
+    ]
+    stop = _stop_on_signals()
+    deadline = None if args.seconds is None else time.monotonic() + args.seconds
+    transport = _transport(cfg, args.config)
+    logger, url = open_logger(sink)
+    try:
+        if url is not None:
+            sys.stdout.write(f"web viewer: {url}\n")
+            sys.stdout.flush()
+        subscriber = transport.subscriber(endpoints, topics=TOPICS)
+        viewer = LiveViewer(logger, tuple(s.name for s in cfg.sensors), args.every, params)
+        stats = run_live(
+            subscriber,
+            viewer,
+            lambda: stop.is_set() or (deadline is not None and time.monotonic() > deadline),
+        )
+    finally:
+        transport.close()
+        logger.close()
+    sys.stdout.write(
+        f"{stats.logged} frame sets logged ({stats.frames} frames, {stats.skeletons} "
+        f"skeletons, {stats.missing_captures} captures missing, {stats.bad_messages} bad "
+        "messages dropped)\n"
+    )
     return 0
 
 

@@ -39,6 +39,7 @@ from kinectd.fusion.types import (
 from kinectd.geometry.camera import transform_points
 from kinectd.geometry.rotations import joint_orientations
 from kinectd.offline.prefetch import Prefetch
+from kinectd.progress import Progress, Ticker
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import (
     FRAME_PREFIX,
@@ -350,8 +351,14 @@ def _with_extrinsics(matched: MatchedSet, extrinsics: Mapping[str, FloatArray]) 
     return MatchedSet(frames, matched.truths)
 
 
-def run_fuse(request: FuseRequest, detector: FaceDetector | None) -> FuseResult:
-    """Fuse ``request.recording`` into ``request.out``."""
+def run_fuse(
+    request: FuseRequest, detector: FaceDetector | None, progress: Progress | None = None
+) -> FuseResult:
+    """Fuse ``request.recording`` into ``request.out``.
+
+    ``progress`` counts frame sets, with no total: the reader never trusts a summary, and
+    counting the frames first would cost a pass over the whole file.
+    """
     started = time.perf_counter()
     sensors = sensor_names(request.recording)
     if not sensors:
@@ -371,10 +378,12 @@ def run_fuse(request: FuseRequest, detector: FaceDetector | None) -> FuseResult:
         )
     with RecordingWriter(request.out, metadata=metadata) as writer:
         job = _Job(request, sensors, writer, detector)
+        ticker = Ticker(progress, None, "frame sets")
         for matched in matched_sets(request.recording, sensors, request.fps, inputs):
             if request.extrinsics is None:
                 job.fuse(matched)
             else:
                 job.fuse(_with_extrinsics(matched, request.extrinsics))
+            ticker.add()
     elapsed_s = time.perf_counter() - started
     return FuseResult(job.seq, inputs.frames_read, inputs.bad, elapsed_s)

@@ -49,6 +49,7 @@ from kinectd import __version__
 from kinectd.calibration.alignment import AlignmentParams, align_by_motion
 from kinectd.calibration.skeleton import CalibrationError
 from kinectd.fusion.types import SensorCalibration
+from kinectd.progress import Progress, Ticker
 from kinectd.protocol.messages import (
     CalibrationMessage,
     FrameMessage,
@@ -327,8 +328,9 @@ def _csv_track(by_time: dict[float, dict[int, tuple[float, float, float, int]]])
     return SensorTrack(np.rint(np.asarray(times) * 1e9).astype(np.int64), joints, states)
 
 
-def write_take(take: ImportedTake, out: Path) -> int:
-    """Write the take as a kinectd recording; the number of frames written."""
+def write_take(take: ImportedTake, out: Path, progress: Progress | None = None) -> int:
+    """Write the take as a kinectd recording; the number of frames written (``progress``
+    counts them)."""
     metadata = {
         "generator": f"kinectd {__version__} import",
         "source": take.source,
@@ -347,6 +349,7 @@ def write_take(take: ImportedTake, out: Path) -> int:
                 name, 0, unknown_pose, registration="none", driver="import"
             )
             writer.write(encode_calibration(message), 0)
+        ticker = Ticker(progress, len(events), "frames")
         for ts, name, i in events:
             track = take.sensors[name]
             frame = FrameMessage(
@@ -362,4 +365,5 @@ def write_take(take: ImportedTake, out: Path) -> int:
                 skeleton_valid=bool((track.states[i] > 0).any()),
             )
             writer.write(encode_frame(frame), ts)
+            ticker.add()
     return len(events)

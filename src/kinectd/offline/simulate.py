@@ -19,6 +19,7 @@ import numpy as np
 from kinectd import __version__
 from kinectd.config import Config
 from kinectd.fusion.types import SensorCalibration
+from kinectd.progress import Progress, Ticker
 from kinectd.protocol.messages import (
     CalibrationMessage,
     encode_calibration,
@@ -93,8 +94,13 @@ def _writers(
     return {name: open_writer(paths[name]) for name in names}
 
 
-def run_simulate(request: SimulateRequest, cfg: Config) -> SimulateResult:
-    """Simulate and write ``request.out``; returns counts and the wall time taken."""
+def run_simulate(
+    request: SimulateRequest, cfg: Config, progress: Progress | None = None
+) -> SimulateResult:
+    """Simulate and write ``request.out``; returns counts and the wall time taken.
+
+    ``progress`` counts simulated milliseconds (the capture count is known only at the end).
+    """
     started = time.perf_counter()
     track = load_truth(request.motion, request.seconds, start_s=request.start_s)
     rig, names = _rig(request, cfg)
@@ -124,6 +130,7 @@ def run_simulate(request: SimulateRequest, cfg: Config) -> SimulateResult:
             message = CalibrationMessage(name, 0, calibration, registration="none", driver="sim")
             writers[name].write(encode_calibration(message), 0)
         count = 0
+        ticker = Ticker(progress, round(track.duration_s * 1000), "ms")
         for capture in simulate_session(
             track.times_s, track.joints_world_m, rig, names, clocks, rng, options
         ):
@@ -134,6 +141,8 @@ def run_simulate(request: SimulateRequest, cfg: Config) -> SimulateResult:
             writer.write(encode_truth(capture.truth), stamp_ns)
             writer.write(encode_frame(capture.frame), stamp_ns)
             count += 1
+            ticker.at(round((stamp_ns * 1e-9 - float(track.times_s[0])) * 1000))
             if count % 200 == 0:
                 log.info("%s: %d captures", request.out, count)
+        ticker.finish()
     return SimulateResult(count, track.duration_s, time.perf_counter() - started)

@@ -1,0 +1,1 @@
+"""Exports of fused skeletons into file formats other tools read (see docs/export.md)."""

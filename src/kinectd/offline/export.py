@@ -1,0 +1,133 @@
+"""``kinectd export``: a fused recording -> motion files other tools read (docs/export.md).
+
+Reads the ``skeleton.<method>`` messages that ``kinectd fuse`` wrote (``unified`` by default)
+and the fusion's ideal bone lengths (the last ``eval.frame_set``), and hands the arrays to the
+pure writers in :mod:`kinectd.export`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from kinectd.export import bvh
+from kinectd.offline.evaluate import UNIFIED, frame_time_s, read_fused
+from kinectd.skeleton.topology import KINECT_V1
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class FusedSeries:
+    """One method's skeletons of a fused recording, in ``seq`` order.
+
+    Attributes:
+        method: the method's name (``unified``, ``select``, ...).
+        times_s: (T,) the skeletons' timestamps, seconds.
+        positions_m: (T, J, 3) world positions, metres; NaN where unknown.
+        orientations_xyzw: (T, J, 4) the world orientations the skeletons carried.
+        ideal_m: (B,) the fusion's ideal bone lengths at the end of the recording (NaN
+            where not known, or all NaN without ``eval.frame_set`` messages).
+        frame_time_s: the median spacing of ``times_s`` (1/30 s for a single skeleton).
+    """
+
+    method: str
+    times_s: FloatArray
+    positions_m: FloatArray
+    orientations_xyzw: FloatArray
+    ideal_m: FloatArray
+    frame_time_s: float
+
+
+def read_series(path: Path, method: str = UNIFIED) -> FusedSeries:
+    """The ``skeleton.<method>`` series of a fused recording.
+
+    Raises ValueError naming the file when it holds no such skeletons (the available
+    methods listed).
+    """
+    fused = read_fused(path)
+    by_seq = fused.skeletons.get(method)
+    if not by_seq:
+        found = ", ".join(sorted(m for m, s in fused.skeletons.items() if s)) or "none"
+        raise ValueError(
+            f"{path}: no skeleton.{method} messages (methods found: {found}); expected a "
+            "fused recording, the output of kinectd fuse"
+        )
+    seqs = sorted(by_seq)
+    skeletons = [by_seq[s].skeleton for s in seqs]
+    times = np.array([s.timestamp_us for s in skeletons], dtype=np.float64) / 1e6
+    b = len(KINECT_V1.bones)
+    ideal = np.full(b, np.nan)
+    if fused.evaluations:
+        last = np.asarray(fused.evaluations[max(fused.evaluations)].ideal_bone_lengths_m)
+        if last.shape == (b,):
+            ideal = last.astype(np.float64)
+    return FusedSeries(
+        method=method,
+        times_s=times,
+        positions_m=np.stack([s.positions_m for s in skeletons]).astype(np.float64),
+        orientations_xyzw=np.stack([s.orientations_xyzw for s in skeletons]).astype(np.float64),
+        ideal_m=ideal,
+        frame_time_s=frame_time_s(times),
+    )
+
+
+@dataclass(frozen=True)
+class BvhOptions:
+    naming: bvh.BvhNaming = bvh.BvhNaming.KINECT
+    rest: bvh.BvhRest = bvh.BvhRest.T_POSE
+    units: bvh.BvhUnits = bvh.BvhUnits.CM
+
+
+@dataclass(frozen=True)
+class BvhResult:
+    frames: int
+    frame_time_s: float
+    lengths_m: FloatArray  # (B,) the bone lengths written
+    measured_bones: tuple[str, ...]  # bones without an ideal length: median measured length
+
+
+def bvh_take(series: FusedSeries, options: BvhOptions) -> tuple[bvh.BvhTake, BvhResult]:
+    """The BVH take of a series, and what went into it."""
+    lengths = bvh.bone_lengths_m(series.ideal_m, series.positions_m)
+    measured = tuple(
+        KINECT_V1.bone_name(c)
+        for (_, c), ideal in zip(KINECT_V1.bones, series.ideal_m, strict=True)
+        if not ideal > 0.0
+    )
+    rigid = bvh.rigid_directions(series.positions_m, series.orientations_xyzw)
+    skeleton = bvh.build_skeleton(lengths, options.naming, options.rest, rigid)
+    take = bvh.build_take(
+        series.positions_m, series.orientations_xyzw, skeleton, series.frame_time_s
+    )
+    return take, BvhResult(len(series.times_s), series.frame_time_s, lengths, measured)
+
+
+def export_bvh(
+    fused: Path, out: Path, method: str = UNIFIED, options: BvhOptions | None = None
+) -> BvhResult:
+    """Write ``out`` (.bvh) from a fused recording's ``skeleton.<method>`` series.
+
+    Nothing is written when the recording cannot be read (ValueError naming it).
+    """
+    series = read_series(fused, method)
+    try:
+        take, result = bvh_take(series, options or BvhOptions())
+    except ValueError as exc:
+        raise ValueError(f"{fused}: skeleton.{method}: {exc}") from exc
+    if result.measured_bones:
+        log.warning(
+            "%s: no ideal length for %s: using the median measured length",
+            fused,
+            ", ".join(result.measured_bones),
+        )
+    text = bvh.format_bvh(take, (options or BvhOptions()).units)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    return result
