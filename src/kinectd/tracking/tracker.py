@@ -1,0 +1,219 @@
+"""A Kinect v1 skeleton from one sensor's RGB + depth frame: landmarks, mapping, lifting.
+
+:class:`SkeletonFromRgbd` is what a capture process calls once per frame, one instance per
+sensor. It takes any :class:`LandmarkSource` (BlazePose in practice:
+:class:`kinectd.tracking.blazepose.BlazePoseTracker`, the only code that imports mediapipe),
+maps the landmarks onto the Kinect joints (kinectd.tracking.landmarks), lifts them with the
+depth (kinectd.tracking.lifting) and returns joints and states as a Kinect's skeleton
+stream has them, so the fusion treats both alike.
+
+The sensor's frames come with a :class:`SensorCalibration`. Depth on its own grid is
+registered to RGB here (kinectd.geometry.registration); depth that is already on the RGB
+grid (the calibration's two intrinsics equal and ``rgb_from_depth`` the identity, as in
+:meth:`SensorCalibration.registered`) is used as it is. Joints come out in the calibration's
+sensor frame (its depth camera's), like a FrameMessage's.
+
+Shapes: J = 20 joints, L = 33 landmarks, H x W pixels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from kinectd.fusion.types import SensorCalibration
+from kinectd.geometry.registration import DepthRegistration
+from kinectd.skeleton.states import TrackingState
+from kinectd.skeleton.topology import KINECT_V1
+from kinectd.tracking.landmarks import (
+    MAPPING_WEIGHTS,
+    Landmarks,
+    inside_image,
+    joint_pixels,
+    joint_visibility,
+    visibility_to_state,
+)
+from kinectd.tracking.lifting import WINDOW_RADIUS_PX, half_thickness_m, lift_joints
+
+FloatArray = npt.NDArray[np.float64]
+StateArray = npt.NDArray[np.uint8]
+
+_TRUNK = tuple(KINECT_V1.index(j) for j in ("HipCenter", "Spine", "ShoulderCenter"))
+
+
+class LandmarkSource(Protocol):
+    """Anything that finds BlazePose's 33 landmarks in an (H, W, 3) uint8 RGB image."""
+
+    def landmarks(self, rgb: npt.NDArray[np.uint8]) -> Landmarks | None: ...
+
+
+@dataclass(frozen=True)
+class RgbdSkeleton:
+    """One frame's skeleton.
+
+    Attributes:
+        joints_m: (J, 3) Kinect v1 joints in the sensor (depth camera) frame; NaN where
+            NOT_TRACKED.
+        states: (J,) uint8 TrackingState.
+        skeleton_valid: someone was found and at least one trunk joint (HipCenter, Spine,
+            ShoulderCenter) got a position; False otherwise (joints then all NaN).
+        uv_px: (J, 2) the joints' pixels in the RGB image (NaN without landmarks).
+        landmarks: the landmark source's output, None when it found nobody.
+        landmarks_s: seconds spent in the landmark source.
+        lifting_s: seconds spent registering depth, mapping and lifting.
+    """
+
+    joints_m: FloatArray
+    states: StateArray
+    skeleton_valid: bool
+    uv_px: FloatArray
+    landmarks: Landmarks | None
+    landmarks_s: float
+    lifting_s: float
+
+
+def _is_registered(calibration: SensorCalibration) -> bool:
+    return calibration.depth == calibration.rgb and bool(
+        np.allclose(calibration.rgb_from_depth, np.eye(4))
+    )
+
+
+class SkeletonFromRgbd:
+    """Landmarks -> Kinect v1 joints -> 3D joints, for one sensor.
+
+    Args:
+        source: the landmark source (one per sensor; BlazePose tracks between frames).
+        calibration: the sensor's calibration, as its frames carry it.
+        clock: seconds from a monotonic clock (pass ``time.perf_counter``), for the
+            per-frame cost in :class:`RgbdSkeleton`.
+        use_landmark_mask: lift inside the source's body mask when it returns one and no
+            player index is given.
+        use_model_depth: place hidden joints (and joints without depth) at the depth the
+            source's metric 3D landmarks give them relative to the others
+            (kinectd.tracking.lifting.lift_joints); they are reported INFERRED.
+        window_radius_px: the depth window's half size (kinectd.tracking.lifting).
+    """
+
+    def __init__(
+        self,
+        source: LandmarkSource,
+        calibration: SensorCalibration,
+        clock: Callable[[], float],
+        *,
+        use_landmark_mask: bool = True,
+        use_model_depth: bool = True,
+        window_radius_px: int = WINDOW_RADIUS_PX,
+    ) -> None:
+        self.source = source
+        self.calibration = calibration
+        self._clock = clock
+        self._use_landmark_mask = use_landmark_mask
+        self._use_model_depth = use_model_depth
+        self._radius_px = window_radius_px
+        self._thickness_m = half_thickness_m()
+        self._registration = (
+            None
+            if _is_registered(calibration)
+            else DepthRegistration(calibration.depth, calibration.rgb, calibration.rgb_from_depth)
+        )
+
+    def process(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        depth_mm: npt.NDArray[np.uint16],
+        player_index: npt.NDArray[np.uint8] | None = None,
+    ) -> RgbdSkeleton:
+        """The skeleton of one frame.
+
+        Args:
+            rgb: (H, W, 3) uint8 on the calibration's RGB grid.
+            depth_mm: uint16 mm (0 = no reading) on the calibration's depth grid.
+            player_index: optional uint8 body labels on the depth grid (0 = background),
+                restricting the depth windows to the body.
+        """
+        rgb_cam = self.calibration.rgb
+        if rgb.shape != (rgb_cam.height_px, rgb_cam.width_px, 3):
+            raise ValueError(
+                f"rgb: expected shape {(rgb_cam.height_px, rgb_cam.width_px, 3)} (the "
+                f"calibration's RGB camera), got {rgb.shape}"
+            )
+        start_s = self._clock()
+        found = self.source.landmarks(rgb)
+        landmarks_done_s = self._clock()
+        if found is None:
+            return _nobody(found, landmarks_done_s - start_s, self._clock() - landmarks_done_s)
+        depth_rgb, mask = self._register(depth_mm, player_index)
+        if mask is None and self._use_landmark_mask:
+            mask = found.body_mask
+        uv = joint_pixels(found.uv_px, MAPPING_WEIGHTS)
+        states = visibility_to_state(joint_visibility(found.visibility, MAPPING_WEIGHTS))
+        states[~inside_image(uv, rgb_cam.width_px, rgb_cam.height_px)] = TrackingState.NOT_TRACKED
+        model_z = None if found.world_m is None else MAPPING_WEIGHTS @ found.world_m[:, 2]
+        lifted = lift_joints(
+            uv,
+            depth_rgb,
+            rgb_cam,
+            self.calibration.rgb_from_depth,
+            self._thickness_m,
+            mask=mask,
+            radius_px=self._radius_px,
+            model_z_m=model_z if self._use_model_depth else None,
+            anchors=states == TrackingState.TRACKED,
+        )
+        joints = lifted.joints_m
+        # A hidden joint's position is the model's guess: the SDK calls that inferred.
+        states[lifted.from_model] = np.minimum(states[lifted.from_model], TrackingState.INFERRED)
+        lost = np.isnan(joints).any(axis=1) | (states == TrackingState.NOT_TRACKED)
+        joints[lost] = np.nan
+        states[lost] = TrackingState.NOT_TRACKED
+        valid = bool((~lost[list(_TRUNK)]).any())
+        if not valid:
+            joints[:] = np.nan
+            states[:] = TrackingState.NOT_TRACKED
+        return RgbdSkeleton(
+            joints,
+            states,
+            valid,
+            uv,
+            found,
+            landmarks_done_s - start_s,
+            self._clock() - landmarks_done_s,
+        )
+
+    def _register(
+        self, depth_mm: npt.NDArray[np.uint16], player_index: npt.NDArray[np.uint8] | None
+    ) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.bool_] | None]:
+        """Depth (and the body mask) on the RGB grid."""
+        cam = self.calibration.depth
+        if depth_mm.shape != (cam.height_px, cam.width_px):
+            raise ValueError(
+                f"depth_mm: expected shape {(cam.height_px, cam.width_px)} (the "
+                f"calibration's depth camera), got {depth_mm.shape}"
+            )
+        if player_index is not None and player_index.shape != depth_mm.shape:
+            raise ValueError(
+                f"player_index: expected shape {depth_mm.shape}, got {player_index.shape}"
+            )
+        if self._registration is None:
+            return depth_mm, None if player_index is None else player_index > 0
+        if player_index is None:
+            return self._registration.apply(depth_mm), None
+        depth_rgb, labels = self._registration.apply_with_labels(depth_mm, player_index)
+        return depth_rgb, labels > 0
+
+
+def _nobody(found: Landmarks | None, landmarks_s: float, lifting_s: float) -> RgbdSkeleton:
+    num = KINECT_V1.num_joints
+    return RgbdSkeleton(
+        joints_m=np.full((num, 3), np.nan),
+        states=np.zeros(num, dtype=np.uint8),
+        skeleton_valid=False,
+        uv_px=np.full((num, 2), np.nan),
+        landmarks=found,
+        landmarks_s=landmarks_s,
+        lifting_s=lifting_s,
+    )
