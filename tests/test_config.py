@@ -396,6 +396,11 @@ def test_missing_required_key_is_named(tmp_path: Path, text: str, key: str) -> N
             "sensors[0].driver",
             ["sim", "replay", "freenect", "openni2"],
         ),
+        (
+            SENSOR_A + 'skeleton = "openpose"\n',
+            "sensors[0].skeleton",
+            ["driver", "blazepose", "none"],
+        ),
     ],
 )
 def test_bad_enum_value_lists_the_valid_values(
@@ -693,3 +698,56 @@ def test_ring_sensors_of_four_are_the_default_rig() -> None:
         np.testing.assert_allclose(
             a.calibration().world_from_sensor, b.calibration().world_from_sensor, atol=1e-9
         )
+
+
+def test_skeleton_source_defaults_to_the_driver_every_frame() -> None:
+    from kinectd.config import SkeletonSource
+
+    for sensor in Config().sensors:
+        assert (sensor.skeleton, sensor.skeleton_every) == (SkeletonSource.DRIVER, 1)
+
+
+def test_skeleton_blazepose_every_nth_frame_loads(tmp_path: Path) -> None:
+    from kinectd.config import SkeletonSource
+
+    text = SENSOR_A + 'skeleton = "blazepose"\nskeleton_every = 3\n'
+    sensor = _load_text(tmp_path, text).sensors[0]
+    assert (sensor.skeleton, sensor.skeleton_every) == (SkeletonSource.BLAZEPOSE, 3)
+    none = _load_text(tmp_path, SENSOR_A + 'skeleton = "none"\n').sensors[0]
+    assert none.skeleton is SkeletonSource.NONE
+
+
+@pytest.mark.parametrize(
+    ("extra", "expected_part", "got"),
+    [
+        ('skeleton = "blazepose"\nskeleton_every = 0\n', "an integer >= 1", "0"),
+        ('skeleton = "blazepose"\nskeleton_every = -2\n', "an integer >= 1", "-2"),
+        ('skeleton = "blazepose"\nskeleton_every = 1.5\n', "an integer", "1.5"),
+        ('skeleton = "blazepose"\nskeleton_every = true\n', "an integer", "True"),
+        # Only the tracker skips frames: a skip with another source is a mistake.
+        ("skeleton_every = 2\n", '1 unless skeleton = "blazepose" (skeleton is "driver")', "2"),
+        ('skeleton = "none"\nskeleton_every = 4\n', '(skeleton is "none")', "4"),
+    ],
+)
+def test_bad_skeleton_every_is_named(
+    tmp_path: Path, extra: str, expected_part: str, got: str
+) -> None:
+    err = _error(tmp_path, SENSOR_A + extra)
+    assert err.key == "sensors[0].skeleton_every"
+    assert expected_part in err.expected
+    assert str(err).endswith(f"got {got}")
+
+
+def test_skeleton_every_validates_in_code_too() -> None:
+    from kinectd.config import SkeletonSource
+
+    with pytest.raises(ParamError) as info:
+        SensorConfig(
+            name="a",
+            driver=SensorDriver.SIM,
+            position_m=(0.0, 1.0, 2.0),
+            target_m=(0.0, 1.0, 0.0),
+            skeleton=SkeletonSource.BLAZEPOSE,
+            skeleton_every=0,
+        )
+    assert info.value.key == "skeleton_every"

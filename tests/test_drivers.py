@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from kinectd.clock import ManualClock
 from kinectd.config import Config
 from kinectd.drivers.base import DriverError, DriverFrame, Pacing
+from kinectd.drivers.paced import Anchor, PacedStream
 from kinectd.drivers.replay import ReplayDriver
 from kinectd.drivers.sim import SimDriver
 from kinectd.offline.simulate import SimulateRequest, run_simulate
@@ -130,3 +132,57 @@ def test_sim_driver_loops_with_an_unbroken_counter() -> None:
     assert 0.6e9 < clock.monotonic_ns() < 1.0e9
     driver.close()
     assert driver.finished
+
+
+PERIOD_NS = 33_333_333
+
+
+def _costly_lap(
+    clock: ManualClock, cost_s: float, count: int = 300
+) -> Iterator[tuple[int, DriverFrame]]:
+    """Items one period apart that each take ``cost_s`` of the clock to produce (rendering)."""
+    for k in range(count):
+        clock.advance(cost_s)
+        yield k * PERIOD_NS, DriverFrame(device_ts_us=k * 33_333, frame_index=k)
+
+
+def _anchored(clock: ManualClock, cost_s: float, late_s: float) -> PacedStream:
+    """A stream whose item 0 was due ``late_s`` before now (a process that started late)."""
+    anchor = Anchor(epoch_ns=clock.monotonic_ns() - round(late_s * 1e9), origin_ns=0)
+    return PacedStream(
+        lambda lap: _costly_lap(clock, cost_s),
+        pacing=Pacing.REALTIME,
+        loop=False,
+        clock=clock,
+        anchor=anchor,
+    )
+
+
+def test_an_anchored_stream_that_started_late_skips_to_catch_up() -> None:
+    clock = ManualClock(start_ns=10**12)
+    stream = _anchored(clock, cost_s=0.001, late_s=2.0)  # cheap items: a recording
+    frame = stream.read(timeout_s=1.0)
+    assert frame is not None
+    # ~2 s of frames skipped (less the 3 periods a late frame may be), and caught up.
+    assert 50 <= stream.skipped <= 60
+    assert frame.frame_index == stream.skipped
+    assert stream.behind == 0
+    got = [stream.read(timeout_s=1.0) for _ in range(10)]
+    assert [f.frame_index for f in got if f is not None] == list(
+        range(frame.frame_index + 1, frame.frame_index + 11)
+    )
+
+
+def test_an_anchored_stream_slower_than_real_time_plays_on_late() -> None:
+    # Items that cost 40 ms against a 33 ms period (the simulator rendering on a busy host):
+    # skipping them cannot catch up, so the stream must not skip for ever and publish nothing.
+    clock = ManualClock(start_ns=10**12)
+    stream = _anchored(clock, cost_s=0.040, late_s=0.5)
+    frames = [stream.read(timeout_s=1.0) for _ in range(100)]
+    delivered = [f for f in frames if f is not None]
+    assert len(delivered) >= 90
+    assert stream.behind >= 1
+    # Each fall-behind skips at most one item before it gives up.
+    assert stream.skipped <= 2 * stream.behind
+    indices = [f.frame_index for f in delivered]
+    assert indices == sorted(indices)

@@ -58,6 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check-config", help="load and validate a config file")
     check.add_argument("path", type=Path, nargs="?", default=None)
     _add_offline(sub)
+    _add_track(sub)
     _add_export(sub)
     _add_calibration(sub)
     cli_live.add_parsers(sub)
@@ -397,10 +398,16 @@ def _fuse(args: argparse.Namespace) -> int:
     from kinectd.offline.fuse import FuseRequest, run_fuse
     from kinectd.profile import load_actor_profile, resolve_profile_path
     from kinectd.progress import terminal_progress
-    from kinectd.vision.faces import HaarFaceDetector
+    from kinectd.services.face_detectors import build_face_detector
+    from kinectd.tracking.blazepose import TrackerUnavailableError
 
     cfg = _config(args.config)
     params = cfg.fusion if args.mode is None else replace(cfg.fusion, mode=FusionMode(args.mode))
+    try:
+        detector = build_face_detector(params.facing)
+    except TrackerUnavailableError as exc:
+        log.error("fuse: %s", exc)
+        return 1
     profile_path = resolve_profile_path(params.bone_lengths.profile, args.config)
     request = FuseRequest(
         recording=args.recording,
@@ -413,10 +420,61 @@ def _fuse(args: argparse.Namespace) -> int:
         else None,
     )
     with terminal_progress("fuse") as progress:
-        result = run_fuse(request, HaarFaceDetector(), progress)
+        result = run_fuse(request, detector, progress)
     sys.stdout.write(
         f"{args.out}: {result.frame_sets} frame sets from {result.frames_read} frames in "
         f"{result.wall_s:.1f} s ({result.sets_per_s:.0f} sets/s), "
+        f"{result.bad_messages} bad messages dropped\n"
+    )
+    return 0
+
+
+def _add_track(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    track = sub.add_parser(
+        "track",
+        help="re-track a recording's skeletons offline with BlazePose, as a sensor's "
+        "skeleton = blazepose does live (needs RGB + depth; pip install 'kinectd[tracker]')",
+    )
+    track.add_argument("recording", type=Path, metavar="IN.mcap")
+    track.add_argument(
+        "--out", type=Path, required=True, metavar="OUT.mcap", help="recording to write"
+    )
+    track.add_argument(
+        "--every",
+        type=int,
+        default=1,
+        help="track every n-th frame of each sensor; the others get no skeleton (default 1)",
+    )
+    track.add_argument(
+        "--sensors",
+        type=lambda text: tuple(s for s in text.split(",") if s),
+        default=None,
+        metavar="a,b",
+        help="re-track only these sensors; the others' frames are copied as they are "
+        "(default: all)",
+    )
+
+
+def _track(args: argparse.Namespace) -> int:
+    from kinectd.offline.track import TrackRequest, run_track
+    from kinectd.progress import terminal_progress
+    from kinectd.tracking.blazepose import TrackerUnavailableError
+
+    request = TrackRequest(args.recording, args.out, every=args.every, sensors=args.sensors)
+    try:
+        with terminal_progress("track") as progress:
+            result = run_track(request, progress)
+    except TrackerUnavailableError as exc:
+        log.error("track: %s", exc)
+        return 1
+    for name, s in result.sensors.items():
+        sys.stdout.write(
+            f"{name}: {s.tracked} of {s.frames} frames tracked, {s.valid} with a skeleton, "
+            f"{s.no_person} without a person, {s.no_images} without images; "
+            f"{s.median_cost_s() * 1e3:.1f} ms median per tracked frame\n"
+        )
+    sys.stdout.write(
+        f"{args.out}: {result.messages} messages in {result.wall_s:.1f} s, "
         f"{result.bad_messages} bad messages dropped\n"
     )
     return 0
@@ -767,6 +825,7 @@ _COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "check-config": lambda args: _check_config(args.path),
     "simulate": _simulate,
     "fuse": _fuse,
+    "track": _track,
     "evaluate": _evaluate,
     "tune": _tune,
     "calibrate": _calibrate,

@@ -196,7 +196,7 @@ def _stop_on_signals() -> threading.Event:
 
 def _run(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
-    from kinectd.services.run import RunOptions, pipeline_children
+    from kinectd.services.run import RunOptions, missing_extras, pipeline_children
     from kinectd.services.supervisor import Supervisor
 
     dumps: dict[str, Path] = {}
@@ -218,7 +218,13 @@ def _run(args: argparse.Namespace) -> int:
         fusion=not args.no_fusion,
         epoch_ns=None if args.fast else epoch_ns,
     )
-    children = pipeline_children(_config(args.config), options, os.getpid())
+    cfg = _config(args.config)
+    missing = missing_extras(cfg, fusion=options.fusion)
+    for problem in missing:
+        log.error("run: %s", problem)
+    if missing:
+        return 2
+    children = pipeline_children(cfg, options, os.getpid())
     stop = _stop_on_signals()
     Supervisor(children, SystemClock()).run(should_stop=stop.is_set)
     return 0
@@ -229,7 +235,7 @@ def _capture(args: argparse.Namespace) -> int:
     from kinectd.config import SensorDriver, capture_endpoint
     from kinectd.drivers.base import DriverError
     from kinectd.services.capture import CaptureParams, CaptureService
-    from kinectd.services.drivers import driver_factory, frame_geometry
+    from kinectd.services.drivers import driver_factory, frame_geometry, skeleton_tracker
     from kinectd.systemd import Notifier, watchdog_interval_s
 
     if args.parent_pid is not None:
@@ -261,6 +267,7 @@ def _capture(args: argparse.Namespace) -> int:
             fakenect=args.fakenect is not None,
             epoch_ns=args.epoch_ns,
         )
+        tracker = skeleton_tracker(sensor)  # before binding: a missing extra stops here
     except DriverError as exc:
         log.error("%s", exc)
         return 2
@@ -274,6 +281,8 @@ def _capture(args: argparse.Namespace) -> int:
             driver_name=sensor.driver.value,
             registration_name=sensor.registration.value,
             serial=sensor.serial,
+            skeleton=sensor.skeleton,
+            skeleton_every=sensor.skeleton_every,
         )
         notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
         calibration, registration = frame_geometry(sensor)
@@ -286,6 +295,7 @@ def _capture(args: argparse.Namespace) -> int:
             params,
             notifier,
             registration,
+            tracker,
         )
         service.run(should_stop=stop.is_set)
         notifier.notify(stopping=1)
@@ -338,10 +348,11 @@ def _fusion(args: argparse.Namespace) -> int:
     from kinectd.config import capture_endpoint
     from kinectd.fusion.fuser import Fuser
     from kinectd.profile import load_actor_profile, resolve_profile_path
+    from kinectd.services.face_detectors import build_face_detector
     from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
     from kinectd.services.record import RecorderProcess
     from kinectd.systemd import Notifier, watchdog_interval_s
-    from kinectd.vision.faces import HaarFaceDetector
+    from kinectd.tracking.blazepose import TrackerUnavailableError
 
     if args.parent_pid is not None:
         from kinectd.services.supervisor import die_with_parent
@@ -352,7 +363,12 @@ def _fusion(args: argparse.Namespace) -> int:
     names = [s.name for s in cfg.sensors]
     profile_path = resolve_profile_path(cfg.fusion.bone_lengths.profile, args.config)
     profile = load_actor_profile(profile_path) if profile_path is not None else None
-    fuser = Fuser(cfg.fusion, face_detector=HaarFaceDetector(), actor_profile_m=profile)
+    try:
+        detector = build_face_detector(cfg.fusion.facing)
+    except TrackerUnavailableError as exc:
+        log.error("fusion: %s", exc)
+        return 1
+    fuser = Fuser(cfg.fusion, face_detector=detector, actor_profile_m=profile)
     params = FusionServiceParams(
         matcher=matcher_params(names, svc.frame_rate_hz, svc.sync_tolerance_ms, svc.sync_wait_ms),
         sync_clock=svc.sync_clock,

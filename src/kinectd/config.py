@@ -47,6 +47,7 @@ __all__ = [
     "ConfigError",
     "SensorConfig",
     "SensorDriver",
+    "SkeletonSource",
     "default_config_path",
     "default_sensors",
     "from_mapping",
@@ -322,6 +323,14 @@ class Registration(Enum):
     DEVICE = "device"  # libfreenect's FREENECT_DEPTH_REGISTERED (factory calibration)
 
 
+class SkeletonSource(Enum):
+    """Where a sensor's published skeletons come from."""
+
+    DRIVER = "driver"  # the driver's own (Kinect SDK / NiTE / the simulator; none from freenect)
+    BLAZEPOSE = "blazepose"  # kinectd.tracking on the frame's RGB + depth (the tracker extra)
+    NONE = "none"  # no skeleton: the sensor's depth and RGB only serve the other sensors
+
+
 # Drivers of real devices, whose RGB camera sits beside the depth camera.
 _HARDWARE_DRIVERS: Final = frozenset({SensorDriver.FREENECT, SensorDriver.OPENNI2})
 
@@ -356,6 +365,10 @@ class SensorConfig:
     # freenect / openni2 sensors and identity for sim / replay (their RGB is rendered from
     # the depth camera).
     rgb_from_depth: Matrix4 | None = None
+    # Which skeleton the capture process publishes; skeleton_every: blazepose runs on every
+    # n-th frame only (the frames between carry no skeleton).
+    skeleton: SkeletonSource = SkeletonSource.DRIVER
+    skeleton_every: int = 1
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME_RE.fullmatch(self.name):
@@ -377,6 +390,21 @@ class SensorConfig:
                 "registration",
                 '"none" or "software" (only the freenect driver registers on the device)',
                 self.registration.value,
+            )
+        self._check_skeleton()
+
+    def _check_skeleton(self) -> None:
+        every = self.skeleton_every
+        if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+            raise ParamError(
+                "skeleton_every", "an integer >= 1 (1 = track every frame)", self.skeleton_every
+            )
+        if every != 1 and self.skeleton is not SkeletonSource.BLAZEPOSE:
+            # Only the tracker can skip frames; a silently ignored setting would mislead.
+            raise ParamError(
+                "skeleton_every",
+                f'1 unless skeleton = "blazepose" (skeleton is "{self.skeleton.value}")',
+                every,
             )
 
     def calibration(self) -> SensorCalibration:

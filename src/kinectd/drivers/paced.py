@@ -11,16 +11,23 @@ time ``epoch_ns`` in every process given the same anchor (the host's monotonic c
 clock for all its processes), so sensors replayed or simulated by separate capture processes
 stay as simultaneous as they were recorded, whenever each process started. Items already
 more than ``OVERDUE_PERIODS`` frame periods overdue are skipped, as a live sensor's frames
-are lost while nobody reads them (a shorter lag, a busy moment, is caught up).
+are lost while nobody reads them (a shorter lag, a busy moment, is caught up). Skipping only
+helps a source whose items cost less than a period to produce (a recording): when the next
+item is later still than the one skipped (the simulator rendering slower than real time),
+the stream stops skipping and plays on from there, late, re-anchored to that item, and says
+so once; otherwise it would render and skip forever and publish nothing.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, replace
 
 from kinectd.clock import Clock
 from kinectd.drivers.base import Capabilities, DriverFrame, Pacing
+
+log = logging.getLogger(__name__)
 
 _DEVICE_WRAP = 2**32
 OVERDUE_PERIODS = 3
@@ -52,6 +59,7 @@ class PacedStream:
         self._make_lap = make_lap
         self._anchor = anchor
         self.skipped = 0  # items dropped for being overdue (anchored streams only)
+        self.behind = 0  # times the stream gave up catching up and was re-anchored
         self._pacing = pacing
         self._loop = loop
         self._clock = clock
@@ -76,10 +84,14 @@ class PacedStream:
     def read(self, timeout_s: float) -> DriverFrame | None:
         item = self._peek()
         while item is not None and self._overdue(item[0]):
+            late_ns = self._late_ns(item[0])
             self._pending = None
             self._last = item  # a skipped item still ends its lap: the next one continues it
             self.skipped += 1
             item = self._peek()
+            if item is not None and self._late_ns(item[0]) >= late_ns:
+                self._fall_behind(item[0])  # skipping cannot catch up: play on, late
+                break
         if item is None:
             return None
         t_ns, frame = item
@@ -127,8 +139,24 @@ class PacedStream:
     def _overdue(self, t_ns: int) -> bool:
         if self._anchor is None or self._pacing is not Pacing.REALTIME:
             return False
-        due_ns = self._anchor.epoch_ns + (t_ns - self._anchor.origin_ns)
-        return self._clock.monotonic_ns() - due_ns > OVERDUE_PERIODS * self._period_ns
+        return self._late_ns(t_ns) > OVERDUE_PERIODS * self._period_ns
+
+    def _late_ns(self, t_ns: int) -> int:
+        """How long ago the anchored item stamped ``t_ns`` was due (only with an anchor)."""
+        if self._anchor is None:
+            return 0
+        return self._clock.monotonic_ns() - (self._anchor.epoch_ns + t_ns - self._anchor.origin_ns)
+
+    def _fall_behind(self, t_ns: int) -> None:
+        """Re-anchor so that the item stamped ``t_ns`` is due now."""
+        if self.behind == 0:
+            log.warning(
+                "frames cost more than their period to produce: %d skipped without catching "
+                "up; playing on late (this sensor is no longer simultaneous with the others)",
+                self.skipped,
+            )
+        self.behind += 1
+        self._anchor = Anchor(self._clock.monotonic_ns(), t_ns)
 
     def _wait_until(self, t_ns: int, timeout_s: float) -> bool:
         """Sleep until the item stamped ``t_ns`` is due; False if that is beyond the timeout."""

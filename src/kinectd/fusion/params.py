@@ -26,6 +26,14 @@ class FacingDetector(Enum):
     BOTH = "both"  # geometric heading, with detected faces as evidence for its sign
 
 
+class FaceDetectorKind(Enum):
+    """Which face detector the FACE and BOTH facing detectors use (docs/tracker.md,
+    "Face detectors")."""
+
+    HAAR = "haar"  # OpenCV's Viola-Jones cascades, frontal + profile (the paper)
+    BLAZEFACE = "blazeface"  # MediaPipe's BlazeFace (the optional ``tracker`` extra)
+
+
 class TemporalReference(Enum):
     """What the temporal term compares a candidate with (the paper allows both readings)."""
 
@@ -67,6 +75,8 @@ class FacingParams:
     """Which sensors take part (see docs/fusion.md, "Facing sensors")."""
 
     detector: FacingDetector = FacingDetector.BOTH
+    # The face detector behind "face" and "both" (built by kinectd.services.face_detectors).
+    face_detector: FaceDetectorKind = FaceDetectorKind.HAAR
     # A sensor is facing when the actor's heading is within this angle of the direction
     # from the actor to the sensor (90 = anything in front of the actor's shoulders).
     max_angle_deg: float = 95.0

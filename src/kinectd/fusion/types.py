@@ -99,13 +99,32 @@ class FaceSearch:
 
 @dataclass(frozen=True)
 class FaceBox:
-    """A detected face in original RGB pixels, and which cascade found it."""
+    """A detected face in original RGB pixels, which detector (cascade) found it, and the
+    detector's score where it gives one (BlazeFace: 0..1; the Haar cascades: None)."""
 
     x_px: int
     y_px: int
     width_px: int
     height_px: int
-    kind: str  # "frontal", "profile_left" or "profile_right"
+    kind: str  # Haar: "frontal", "profile_left" or "profile_right"; or "blazeface"
+    score: float | None = None
+
+
+def check_rgb_image(rgb: object) -> None:
+    """Raise ValueError unless ``rgb`` is an (H, W, 3) uint8 RGB array (what a
+    :class:`FaceDetector` and the skeleton trackers take)."""
+    if (
+        not isinstance(rgb, np.ndarray)
+        or rgb.dtype != np.uint8
+        or rgb.ndim != 3
+        or rgb.shape[2] != 3
+    ):
+        got = (
+            f"{rgb.dtype} array of shape {rgb.shape}"
+            if isinstance(rgb, np.ndarray)
+            else type(rgb).__name__
+        )
+        raise ValueError(f"rgb: expected an (H, W, 3) uint8 RGB array, got {got}")
 
 
 class FaceDetector(Protocol):

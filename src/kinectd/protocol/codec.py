@@ -28,7 +28,8 @@ import numpy as np
 import numpy.typing as npt
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 1  # 1.1: skeletons' fused captures carry frame_index and device_ts_us
+PROTOCOL_MINOR = 2  # 1.1: skeletons' fused captures carry frame_index and device_ts_us;
+# 1.2: frames say what made their skeleton (skeleton_source)
 
 # dtypes a buffer may have: explicit little-endian (or byte-order free) numpy type strings.
 ALLOWED_DTYPES = frozenset(

@@ -39,6 +39,10 @@ CALIBRATION_PREFIX = "calibration."
 SKELETON_PREFIX = "skeleton."
 UNIFIED_TOPIC = "skeleton.unified"
 TOPOLOGY_KINECT_V1 = "kinect_v1"
+# What made a frame's skeleton (FrameMessage.skeleton_source).
+SKELETON_DRIVER = "driver"
+SKELETON_BLAZEPOSE = "blazepose"
+SKELETON_NONE = "none"
 
 
 def frame_topic(sensor: str) -> str:
@@ -180,6 +184,9 @@ class FrameMessage:
     TrackingState, ``depth_mm`` (H, W) uint16 (0 = no reading), ``rgb`` (H, W, 3) uint8,
     ``player_index`` (H, W) uint8 on the depth grid (0 = background, k = the k-th user, as
     the Kinect SDK's depth stream carries it; absent where the driver has no segmentation).
+    ``skeleton_source`` (protocol 1.2 on; "driver" when absent) says what made the skeleton:
+    ``SKELETON_DRIVER``, ``SKELETON_BLAZEPOSE``, or ``SKELETON_NONE`` when nothing was asked
+    for one (the sensor's ``skeleton = "none"``, or a frame the tracker skipped).
     """
 
     sensor: str
@@ -196,6 +203,7 @@ class FrameMessage:
     rgb: npt.NDArray[np.uint8] | None = None
     player_index: npt.NDArray[np.uint8] | None = None
     topology: str = TOPOLOGY_KINECT_V1
+    skeleton_source: str = SKELETON_DRIVER
 
     @property
     def topic(self) -> str:
@@ -231,6 +239,7 @@ def encode_frame(msg: FrameMessage) -> list[bytes]:
         "wall_ts_ns": msg.wall_ts_ns,
         "topology": msg.topology,
         "skeleton_valid": msg.skeleton_valid,
+        "skeleton_source": msg.skeleton_source,
         **_calibration_fields(cal),
     }
     arrays: dict[str, npt.NDArray[Any]] = {
@@ -272,6 +281,8 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
         rgb=rgb,
         player_index=player,
         topology=_get(env, "topology", str),
+        # 1.0 and 1.1 writers had only the drivers' skeletons.
+        skeleton_source=_get(env, "skeleton_source", str, optional=True) or SKELETON_DRIVER,
     )
 
 

@@ -7,6 +7,12 @@ opens it again after a backoff that doubles up to a ceiling; it never busy-loops
 has a timeout). Status (fps, frames, drops, errors, the device-to-host clock offset) goes out
 as ``status.capture.<sensor>`` every ``status_period_s``, each time after a
 ``calibration.<sensor>`` message (also sent whenever a driver opens).
+
+The skeleton a frame carries comes from the sensor's ``skeleton`` setting: the driver's own,
+none, or an RGB-D tracker (``kinectd.tracking``, BlazePose) run here, in this loop, on every
+``skeleton_every``-th frame after registration; the frames between carry none
+(``skeleton_valid`` False), so no skeleton is ever older than its frame's stamps. The
+tracker's cost (median and p90 over the last ``tracker_window`` runs) goes into the status.
 """
 
 from __future__ import annotations
@@ -15,17 +21,23 @@ import dataclasses
 import logging
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from kinectd.clock import Clock
+from kinectd.config import SkeletonSource
 from kinectd.drivers.base import Driver, DriverError, DriverFrame
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.camera import transform_points
 from kinectd.geometry.registration import DepthRegistration
 from kinectd.protocol.codec import encode
 from kinectd.protocol.messages import (
+    SKELETON_BLAZEPOSE,
+    SKELETON_DRIVER,
+    SKELETON_NONE,
     CalibrationMessage,
     FrameMessage,
     encode_calibration,
@@ -34,6 +46,7 @@ from kinectd.protocol.messages import (
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.offsets import ClockOffsetEstimator
 from kinectd.systemd import Notifier
+from kinectd.tracking.tracker import RgbdSkeleton
 from kinectd.transport import Publisher
 
 log = logging.getLogger(__name__)
@@ -51,6 +64,68 @@ class CaptureParams:
     driver_name: str = ""
     registration_name: str = "none"
     serial: str = ""
+    # Where the frames' skeletons come from (the sensor's skeleton and skeleton_every).
+    skeleton: SkeletonSource = SkeletonSource.DRIVER
+    skeleton_every: int = 1
+    # The status's tracker cost is over this many of the latest tracker runs.
+    tracker_window: int = 300
+
+    def __post_init__(self) -> None:
+        if self.skeleton_every < 1 or self.tracker_window < 1:
+            raise ValueError(
+                f"skeleton_every and tracker_window: expected integers >= 1, got "
+                f"{self.skeleton_every} and {self.tracker_window}"
+            )
+
+
+class RgbdTracker(Protocol):
+    """A skeleton from one frame's RGB and depth (kinectd.tracking.tracker.SkeletonFromRgbd),
+    built for the frames as they are published (registered ones: the RGB grid)."""
+
+    def process(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        depth_mm: npt.NDArray[np.uint16],
+        player_index: npt.NDArray[np.uint8] | None = None,
+    ) -> RgbdSkeleton: ...
+
+
+@dataclass
+class TrackerStats:
+    """The tracker's work since start, and the cost (s) of its latest runs."""
+
+    frames: int = 0  # frames the tracker ran on
+    no_person: int = 0  # ... where it found nobody
+    no_skeleton: int = 0  # ... where it found someone but lifted no trunk joint
+    no_images: int = 0  # frames due for tracking that lacked RGB or depth
+    cost_s: deque[float] = field(default_factory=deque)
+
+    def add(self, skeleton: RgbdSkeleton, window: int) -> None:
+        self.frames += 1
+        if skeleton.landmarks is None:
+            self.no_person += 1
+        elif not skeleton.skeleton_valid:
+            self.no_skeleton += 1
+        self.cost_s.append(skeleton.landmarks_s + skeleton.lifting_s)
+        while len(self.cost_s) > window:
+            self.cost_s.popleft()
+
+    def cost_ms(self) -> dict[str, float | None]:
+        """Median and p90 of the window, in ms (None before the first run)."""
+        if not self.cost_s:
+            return {"p50": None, "p90": None}
+        p50, p90 = np.percentile(np.asarray(self.cost_s), [50.0, 90.0]) * 1e3
+        return {"p50": round(float(p50), 2), "p90": round(float(p90), 2)}
+
+    def header(self) -> dict[str, Any]:
+        return {
+            "frames": self.frames,
+            "no_person": self.no_person,
+            "no_skeleton": self.no_skeleton,
+            "no_images": self.no_images,
+            "cost_ms": self.cost_ms(),
+            "window": len(self.cost_s),
+        }
 
 
 @dataclass
@@ -62,6 +137,42 @@ class CaptureStats:
     last_error: str = ""
     clock_offset_ns: int | None = None
     fps: float = 0.0
+    tracker: TrackerStats = field(default_factory=TrackerStats)
+
+
+@dataclass(frozen=True)
+class FrameSkeleton:
+    """What a published frame carries as its skeleton: joints (J, 3) float32, states (J,)."""
+
+    joints_m: npt.NDArray[np.float32]
+    states: npt.NDArray[np.uint8]
+    valid: bool
+    source: str
+
+
+def no_skeleton(source: str = SKELETON_NONE) -> FrameSkeleton:
+    j = KINECT_V1.num_joints
+    return FrameSkeleton(
+        np.full((j, 3), np.nan, dtype=np.float32), np.zeros(j, dtype=np.uint8), False, source
+    )
+
+
+def driver_skeleton(frame: DriverFrame) -> FrameSkeleton:
+    """The driver's own skeleton (none at all from a driver without one: freenect)."""
+    if frame.joints_m is None:
+        return no_skeleton(SKELETON_DRIVER)
+    j = KINECT_V1.num_joints
+    states = frame.states if frame.states is not None else np.zeros(j, dtype=np.uint8)
+    return FrameSkeleton(frame.joints_m, states, frame.skeleton_valid, SKELETON_DRIVER)
+
+
+def tracked_skeleton(skeleton: RgbdSkeleton) -> FrameSkeleton:
+    return FrameSkeleton(
+        skeleton.joints_m.astype(np.float32),
+        skeleton.states.astype(np.uint8),
+        skeleton.skeleton_valid,
+        SKELETON_BLAZEPOSE,
+    )
 
 
 def check_frame(frame: DriverFrame, calibration: SensorCalibration) -> str | None:
@@ -111,7 +222,15 @@ class CaptureService:
         params: CaptureParams = CaptureParams(),
         notifier: Notifier | None = None,
         registration: DepthRegistration | None = None,
+        tracker: RgbdTracker | None = None,
     ) -> None:
+        """``tracker``: required with ``params.skeleton`` BLAZEPOSE (and only then), built
+        for :attr:`published_calibration`."""
+        if (tracker is not None) != (params.skeleton is SkeletonSource.BLAZEPOSE):
+            raise ValueError(
+                f"{sensor}: a tracker goes with skeleton = 'blazepose' and only with it "
+                f"(skeleton is {params.skeleton.value!r}, tracker {tracker!r})"
+            )
         self.sensor = sensor
         self.calibration = calibration  # of the driver's frames
         self._registration = registration
@@ -131,6 +250,7 @@ class CaptureService:
         self._ready = False
         self._skeleton_source: bool | None = None  # unknown until a driver opened
         self._next_watchdog_ns = 0
+        self._tracker = tracker
         self.stats = CaptureStats()
 
     def run(self, should_stop: Callable[[], bool]) -> None:
@@ -167,14 +287,28 @@ class CaptureService:
         except DriverError as exc:
             self._failed(exc)
             return None
-        self._skeleton_source = driver.capabilities.skeleton
+        self._skeleton_source = self._has_skeletons(driver)
         self._publish_calibration()
-        if not driver.capabilities.skeleton:
+        return driver
+
+    def _has_skeletons(self, driver: Driver) -> bool:
+        """Whether this driver's frames will carry skeletons; warns when they will not."""
+        caps, mode = driver.capabilities, self._params.skeleton
+        if mode is SkeletonSource.NONE:
+            return False
+        if mode is SkeletonSource.BLAZEPOSE:
+            if caps.rgb and caps.depth:
+                return True
+            log.warning(
+                "%s: this driver gives no RGB or no depth: the tracker cannot run", self.sensor
+            )
+            return False
+        if not caps.skeleton:
             log.warning(
                 "%s: this driver gives no skeleton; its depth still serves the other sensors",
                 self.sensor,
             )
-        return driver
+        return caps.skeleton
 
     def _failed(self, exc: DriverError) -> None:
         self.stats.driver_errors += 1
@@ -201,33 +335,49 @@ class CaptureService:
             self.stats.corrupted += 1
             log.warning("%s: dropped a corrupted frame: %s", self.sensor, problem)
             return
+        # Both stamps before the tracker runs: they say when the frame came, not when its
+        # skeleton was done.
         host_ns = self._clock.monotonic_ns()
+        wall_ns = self._clock.wall_ns()
         self.stats.clock_offset_ns = self._offsets.update(frame.device_ts_us, host_ns)
         if self._registration is not None:
             frame = register_frame(frame, self._registration, self.calibration)
-        j = KINECT_V1.num_joints
+        skeleton = self._skeleton(frame)
         message = FrameMessage(
             sensor=self.sensor,
             seq=self._seq,
             frame_index=frame.frame_index,
             device_ts_us=frame.device_ts_us,
             host_ts_ns=host_ns,
-            wall_ts_ns=self._clock.wall_ns(),
-            joints_m=frame.joints_m
-            if frame.joints_m is not None
-            else np.full((j, 3), np.nan, dtype=np.float32),
-            states=frame.states if frame.states is not None else np.zeros(j, dtype=np.uint8),
+            wall_ts_ns=wall_ns,
+            joints_m=skeleton.joints_m,
+            states=skeleton.states,
             calibration=self.published_calibration,
-            skeleton_valid=frame.skeleton_valid and frame.joints_m is not None,
+            skeleton_valid=skeleton.valid,
             depth_mm=frame.depth_mm,
             rgb=frame.rgb,
             player_index=frame.player_index,
+            skeleton_source=skeleton.source,
         )
         self._publisher.send(encode_frame(message))
         self._seq += 1
         self.stats.frames += 1
         self._count_fps(host_ns)
         self._frame_flowed(host_ns)
+
+    def _skeleton(self, frame: DriverFrame) -> FrameSkeleton:
+        mode = self._params.skeleton
+        if mode is SkeletonSource.DRIVER:
+            return driver_skeleton(frame)
+        # Counted on published frames: every n-th one the tracker sees gets a skeleton.
+        if self._tracker is None or self.stats.frames % self._params.skeleton_every != 0:
+            return no_skeleton()
+        if frame.rgb is None or frame.depth_mm is None:
+            self.stats.tracker.no_images += 1
+            return no_skeleton()
+        tracked = self._tracker.process(frame.rgb, frame.depth_mm, frame.player_index)
+        self.stats.tracker.add(tracked, self._params.tracker_window)
+        return tracked_skeleton(tracked)
 
     def _frame_flowed(self, host_ns: int) -> None:
         """systemd: READY at the first frame; the watchdog only ever fed by frames."""
@@ -272,13 +422,33 @@ class CaptureService:
             "last_error": s.last_error,
             "clock_offset_ns": s.clock_offset_ns,
             "skeleton_source": self._skeleton_source,
+            "skeleton": self._params.skeleton.value,
+            "skeleton_every": self._params.skeleton_every,
+            "tracker": s.tracker.header() if self._tracker is not None else None,
         }
         self._publisher.send(encode(f"status.capture.{self.sensor}", header))
         problem = f", last error: {s.last_error}" if s.last_error else ""
         self._notifier.notify(
             status=f"{self.sensor}: {s.fps:.0f} fps, {s.frames} frames, "
-            f"{s.corrupted} corrupted, {s.driver_errors} driver errors{problem}"
+            f"{s.corrupted} corrupted, {s.driver_errors} driver errors"
+            f"{self._tracker_status()}{problem}"
         )
         self._next_status_ns = self._clock.monotonic_ns() + round(
             self._params.status_period_s * 1e9
+        )
+
+    def _tracker_status(self) -> str:
+        """The tracker's part of the systemd STATUS line ("" without a tracker)."""
+        if self._tracker is None:
+            return ""
+        t = self.stats.tracker
+        cost = t.cost_ms()
+        timing = (
+            "no run yet"
+            if cost["p50"] is None
+            else f"{cost['p50']:.1f} ms median, {cost['p90']:.1f} ms p90"
+        )
+        return (
+            f", tracker every {self._params.skeleton_every}: {timing}, {t.frames} tracked, "
+            f"{t.no_person} without a person"
         )

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from kinectd.config import Registration, SensorConfig, SensorDriver
+from kinectd.config import Registration, SensorConfig, SensorDriver, SkeletonSource
 from kinectd.drivers.base import Driver, DriverError, Pacing
 from kinectd.drivers.freenect import FreenectDriver, fakenect_library
 from kinectd.drivers.replay import ReplayDriver
 from kinectd.drivers.sim import SimDriver
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.registration import DepthRegistration
+from kinectd.tracking.tracker import SkeletonFromRgbd
 
 
 def driver_factory(
@@ -107,3 +109,33 @@ def frame_geometry(sensor: SensorConfig) -> tuple[SensorCalibration, DepthRegist
         )
         return calibration, registration
     return calibration, None
+
+
+def published_calibration(sensor: SensorConfig) -> SensorCalibration:
+    """The calibration the sensor's published frames carry (registered: the RGB camera's)."""
+    calibration = sensor.calibration()
+    if sensor.registration is Registration.NONE:
+        return calibration
+    return calibration.registered()
+
+
+def skeleton_tracker(sensor: SensorConfig) -> SkeletonFromRgbd | None:
+    """The RGB-D skeleton tracker of a sensor with ``skeleton = "blazepose"`` (None for the
+    other sources), built for its frames as published (after any registration).
+
+    Raises DriverError at once, naming the sensor and the install command, when the
+    tracker's optional dependency (mediapipe) is not installed: no retry can fix that.
+    """
+    if sensor.skeleton is not SkeletonSource.BLAZEPOSE:
+        return None
+    # Imported here: mediapipe loads only in the capture processes that run the tracker.
+    from kinectd.tracking.blazepose import (  # noqa: PLC0415
+        BlazePoseTracker,
+        TrackerUnavailableError,
+    )
+
+    try:
+        source = BlazePoseTracker()
+    except TrackerUnavailableError as exc:
+        raise DriverError(f'sensor {sensor.name!r}: skeleton = "blazepose": {exc}') from exc
+    return SkeletonFromRgbd(source, published_calibration(sensor), time.perf_counter)

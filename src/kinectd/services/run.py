@@ -14,7 +14,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from kinectd.config import Config, SensorDriver
+from kinectd.config import Config, SensorDriver, SkeletonSource
+from kinectd.fusion.params import FaceDetectorKind, FacingDetector, FacingParams
 from kinectd.services.supervisor import ChildSpec
 
 
@@ -27,6 +28,40 @@ class RunOptions:
     fakenect_dumps: Mapping[str, Path] = field(default_factory=dict)  # sensor -> dump folder
     fusion: bool = True  # also run the fusion worker
     epoch_ns: int | None = None  # replay/sim sensors' shared take start (monotonic ns)
+
+
+def missing_extras(cfg: Config, *, fusion: bool = True) -> list[str]:
+    """What the configured pipeline (with the fusion worker when ``fusion``) needs from the
+    optional extras that is not installed: one line per sensor or setting, with the install
+    command ([] when nothing is missing).
+
+    ``kinectd run`` checks this before starting anything, so a missing extra is one clear
+    error instead of children failing and being restarted.
+    """
+    users = [
+        f'sensor {s.name!r}: skeleton = "blazepose"'
+        for s in cfg.sensors
+        if s.skeleton is SkeletonSource.BLAZEPOSE
+    ]
+    facing = cfg.fusion.facing
+    if fusion and _uses_blazeface(facing):
+        users.append('fusion.facing.face_detector = "blazeface"')
+    if not users:
+        return []
+    # Imported here: the check reads only the package index, it does not load mediapipe.
+    from kinectd.tracking.blazepose import INSTALL_HINT, mediapipe_problem  # noqa: PLC0415
+
+    problem = mediapipe_problem()
+    if problem is None:
+        return []
+    return [f"{user}: {problem}; install it with: {INSTALL_HINT}" for user in users]
+
+
+def _uses_blazeface(facing: FacingParams) -> bool:
+    return (
+        facing.face_detector is FaceDetectorKind.BLAZEFACE
+        and facing.detector is not FacingDetector.GEOMETRIC
+    )
 
 
 def pipeline_children(cfg: Config, options: RunOptions, parent_pid: int) -> list[ChildSpec]:

@@ -1,4 +1,5 @@
-"""MediaPipe BlazePose (the legacy ``solutions.pose`` API): 33 landmarks per RGB image.
+"""MediaPipe BlazePose (the legacy ``solutions.pose`` API): 33 landmarks per RGB image; and
+MediaPipe's BlazeFace face detector (``solutions.face_detection``) for the fusion's facing test.
 
 The only module importing mediapipe, and only when a tracker is built: it is an optional
 extra (``pip install 'kinectd[tracker]'``, pinned to mediapipe 0.10.14, the newest release
@@ -16,14 +17,18 @@ initialised: not silenceable from Python); protobuf's deprecation warning on eac
 
 from __future__ import annotations
 
+import importlib.util
 import logging
+import math
 import warnings
+from enum import Enum
 from types import ModuleType, TracebackType
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.fusion.types import FaceBox, FaceSearch, check_rgb_image
 from kinectd.tracking.landmarks import NUM_LANDMARKS, Landmarks
 
 log = logging.getLogger(__name__)
@@ -44,6 +49,16 @@ class TrackerUnavailableError(RuntimeError):
     """The skeleton tracker's optional dependency (mediapipe) is not installed."""
 
 
+def mediapipe_problem() -> str | None:
+    """Why mediapipe cannot be imported (None when it can), without importing it: for
+    start-up checks of processes that only start others (``kinectd run``)."""
+    try:
+        spec = importlib.util.find_spec("mediapipe")
+    except (ImportError, ValueError) as exc:  # ValueError: sys.modules["mediapipe"] is None
+        return f"mediapipe cannot be imported ({exc})"
+    return None if spec is not None else "mediapipe is not installed"
+
+
 def _pose_module() -> ModuleType:
     try:
         from mediapipe.python.solutions import pose  # noqa: PLC0415 (optional extra)
@@ -56,7 +71,33 @@ def _pose_module() -> ModuleType:
     return module
 
 
-class BlazePoseTracker:
+class _Graph:
+    """A mediapipe solution's graph: run on an image, closed when done (a context manager)."""
+
+    _graph: Any
+
+    def _process(self, rgb: npt.NDArray[np.uint8]) -> Any:
+        with warnings.catch_warnings():
+            # protobuf 4's "SymbolDatabase.GetPrototype() is deprecated", from mediapipe.
+            warnings.filterwarnings("ignore", message=".*GetPrototype", category=UserWarning)
+            return self._graph.process(np.ascontiguousarray(rgb))
+
+    def close(self) -> None:
+        self._graph.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class BlazePoseTracker(_Graph):
     """BlazePose on one camera's RGB stream (one instance per sensor: in video mode it
     tracks the person from frame to frame and only re-runs its detector when it loses them).
 
@@ -94,7 +135,7 @@ class BlazePoseTracker:
                 raise ValueError(f"{name}: expected a number in [0, 1], got {value!r}")
         pose = _pose_module()
         self._segmentation = segmentation
-        self._pose: Any = pose.Pose(
+        self._graph = pose.Pose(
             static_image_mode=static_image_mode,
             model_complexity=model_complexity,
             enable_segmentation=segmentation,
@@ -106,31 +147,11 @@ class BlazePoseTracker:
     def landmarks(self, rgb: npt.NDArray[np.uint8]) -> Landmarks | None:
         """The landmarks of the most prominent person in an (H, W, 3) uint8 RGB image, or
         None when there is nobody."""
-        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-            raise ValueError(
-                f"rgb: expected an (H, W, 3) uint8 image, got shape {rgb.shape} {rgb.dtype}"
-            )
-        with warnings.catch_warnings():
-            # protobuf 4's "SymbolDatabase.GetPrototype() is deprecated", from mediapipe.
-            warnings.filterwarnings("ignore", message=".*GetPrototype", category=UserWarning)
-            result = self._pose.process(np.ascontiguousarray(rgb))
+        check_rgb_image(rgb)
+        result = self._process(rgb)
         if result.pose_landmarks is None:
             return None
         return _to_landmarks(result, rgb.shape[1], rgb.shape[0], self._segmentation)
-
-    def close(self) -> None:
-        self._pose.close()
-
-    def __enter__(self) -> BlazePoseTracker:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
 def _to_landmarks(result: Any, width_px: int, height_px: int, segmentation: bool) -> Landmarks:
@@ -150,3 +171,160 @@ def _to_landmarks(result: Any, width_px: int, height_px: int, segmentation: bool
     if segmentation and result.segmentation_mask is not None:
         mask = np.asarray(result.segmentation_mask) >= SEGMENTATION_THRESHOLD
     return Landmarks(uv, raw[:, 3], raw[:, 2], world_m=world, body_mask=mask)
+
+
+# -- BlazeFace: MediaPipe's face detector as the fusion's facing detector ---------------------
+
+
+class BlazeFaceModel(Enum):
+    """The face detection models mediapipe 0.10.14's wheel ships (both do)."""
+
+    # face_detection_short_range.tflite, 128 x 128 input: faces within ~2 m of a camera
+    # that sees the whole scene, i.e. faces spanning a fair share of the image.
+    SHORT_RANGE = "short_range"
+    # face_detection_full_range_sparse.tflite, 192 x 192 input: faces up to ~5 m.
+    FULL_RANGE = "full_range"
+
+
+_MODEL_SELECTION = {BlazeFaceModel.SHORT_RANGE: 0, BlazeFaceModel.FULL_RANGE: 1}
+FACE_KIND_BLAZEFACE = "blazeface"
+""":attr:`FaceBox.kind` of BlazeFace's boxes (one model for frontal and turned faces)."""
+
+
+def _face_detection_module() -> ModuleType:
+    try:
+        from mediapipe.python.solutions import (  # noqa: PLC0415 (optional extra)
+            face_detection,
+        )
+    except ImportError as exc:
+        raise TrackerUnavailableError(
+            f'the BlazeFace face detector (fusion.facing.face_detector = "blazeface") needs '
+            f"mediapipe, which is not installed ({exc}); install it with: {INSTALL_HINT}"
+        ) from exc
+    module: ModuleType = face_detection
+    return module
+
+
+class BlazeFaceDetector(_Graph):
+    """:class:`kinectd.fusion.types.FaceDetector` with MediaPipe's BlazeFace.
+
+    Runs on a crop around the fusion's :class:`FaceSearch` region (``context`` times its
+    size, about the same centre), so that the face fills a share of the model's input like
+    the faces it was trained on; mediapipe itself resizes the crop to the model's input
+    (letterboxed), so the search's ``upscale`` (a Haar pyramid setting) is not used. Only
+    boxes whose centre lies in the search region and whose width lies within the search's
+    size bounds are kept, as with the Haar cascades. One model finds frontal and turned
+    faces alike, so ``search.profiles`` (a cost cut for the cascades) is ignored.
+
+    Not thread-safe (a mediapipe graph): one detector per thread.
+
+    The defaults are bench/faces.py's best (docs/tracker.md, "Face detectors"): the
+    full-range model on a crop of 2.5 regions (5 expected face widths, so a 32 px face
+    spans ~38 px of the model's 192 px input) found as many frontal faces as the
+    short-range model, more turned ones (45-90 deg and a real profile), none from behind and
+    none on face-free photographs, at ~7 ms per call against ~3 ms.
+
+    Args:
+        model: which of the two shipped models.
+        min_score: the detector's score threshold, 0..1.
+        context: the crop's size as a multiple of the search region's (>= 1).
+
+    Raises:
+        TrackerUnavailableError: mediapipe is not installed (the message says how to install it).
+        ValueError: a score outside 0..1 or a context < 1.
+    """
+
+    def __init__(
+        self,
+        model: BlazeFaceModel | str = BlazeFaceModel.FULL_RANGE,
+        *,
+        min_score: float = 0.5,
+        context: float = 2.5,
+    ) -> None:
+        try:
+            self._model = BlazeFaceModel(model)
+        except ValueError:
+            choices = ", ".join(m.value for m in BlazeFaceModel)
+            raise ValueError(f"model: expected one of {choices}, got {model!r}") from None
+        if not 0.0 <= min_score <= 1.0:
+            raise ValueError(f"min_score: expected a number in [0, 1], got {min_score!r}")
+        if not (math.isfinite(context) and context >= 1.0):
+            raise ValueError(f"context: expected a finite number >= 1, got {context!r}")
+        self._context = context
+        module = _face_detection_module()
+        self._graph = module.FaceDetection(
+            min_detection_confidence=min_score, model_selection=_MODEL_SELECTION[self._model]
+        )
+        log.debug("BlazeFace ready (%s, min_score %.2f)", self._model.value, min_score)
+
+    @property
+    def model(self) -> BlazeFaceModel:
+        return self._model
+
+    def detect(self, rgb: npt.NDArray[np.uint8], search: FaceSearch) -> list[FaceBox]:
+        """Faces inside ``search``'s region of an (H, W, 3) uint8 RGB image.
+
+        Returns:
+            Boxes in original image pixels, best score first, with :attr:`FaceBox.score`;
+            [] for an empty region.
+
+        Raises:
+            ValueError: ``rgb`` is not an (H, W, 3) uint8 array, or ``search`` has impossible
+                size bounds.
+        """
+        check_rgb_image(rgb)
+        if not 1 <= search.min_face_px <= search.max_face_px:
+            raise ValueError(
+                f"search: expected 1 <= min_face_px <= max_face_px, got "
+                f"{search.min_face_px!r}, {search.max_face_px!r}"
+            )
+        crop = _crop_box(search, self._context, rgb.shape[1], rgb.shape[0])
+        if crop is None:
+            return []
+        x0, y0, x1, y1 = crop
+        result = self._process(rgb[y0:y1, x0:x1])
+        boxes = [_to_face_box(d, crop) for d in result.detections or ()]
+        kept = [b for b in boxes if _inside(b, search)]
+        return sorted(kept, key=lambda b: -(b.score or 0.0))
+
+
+def _crop_box(
+    search: FaceSearch, context: float, width_px: int, height_px: int
+) -> tuple[int, int, int, int] | None:
+    """The search region scaled by ``context`` about its centre, clipped: (x0, y0, x1, y1)."""
+    if search.x1_px <= search.x0_px or search.y1_px <= search.y0_px:
+        return None
+    cx, cy = (search.x0_px + search.x1_px) / 2.0, (search.y0_px + search.y1_px) / 2.0
+    half_w = context * (search.x1_px - search.x0_px) / 2.0
+    half_h = context * (search.y1_px - search.y0_px) / 2.0
+    x0, y0 = max(0, math.floor(cx - half_w)), max(0, math.floor(cy - half_h))
+    x1, y1 = min(width_px, math.ceil(cx + half_w)), min(height_px, math.ceil(cy + half_h))
+    # mediapipe needs a few pixels to letterbox; a sliver holds no face anyway.
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return None
+    return x0, y0, x1, y1
+
+
+def _to_face_box(detection: Any, crop: tuple[int, int, int, int]) -> FaceBox:
+    """A mediapipe detection (relative to the crop) -> a box in the original image."""
+    x0, y0, x1, y1 = crop
+    box = detection.location_data.relative_bounding_box
+    w, h = x1 - x0, y1 - y0
+    return FaceBox(
+        x_px=x0 + round(box.xmin * w),
+        y_px=y0 + round(box.ymin * h),
+        width_px=round(box.width * w),
+        height_px=round(box.height * h),
+        kind=FACE_KIND_BLAZEFACE,
+        score=float(detection.score[0]) if detection.score else None,
+    )
+
+
+def _inside(box: FaceBox, search: FaceSearch) -> bool:
+    """Centre in the search region and width within its size bounds."""
+    cx, cy = box.x_px + box.width_px / 2.0, box.y_px + box.height_px / 2.0
+    return (
+        search.x0_px <= cx < search.x1_px
+        and search.y0_px <= cy < search.y1_px
+        and search.min_face_px <= box.width_px <= search.max_face_px
+    )

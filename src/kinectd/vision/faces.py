@@ -29,7 +29,7 @@ import cv2.data
 import numpy as np
 import numpy.typing as npt
 
-from kinectd.fusion.types import FaceBox, FaceSearch
+from kinectd.fusion.types import FaceBox, FaceSearch, check_rgb_image
 
 log = logging.getLogger(__name__)
 
@@ -144,7 +144,7 @@ class HaarFaceDetector:
             ValueError: ``rgb`` is not an (H, W, 3) uint8 array, or ``search`` has impossible
                 size bounds or upscale.
         """
-        _check_rgb(rgb)
+        check_rgb_image(rgb)
         _check_search(search)
         region = _Region.of(rgb, search)
         if region is None:
@@ -311,21 +311,6 @@ def _load_cascade(path: Path) -> cv2.CascadeClassifier:
         raise ValueError(f"cascade_dir: could not load the Haar cascade {path}")
     log.debug("loaded Haar cascade %s", path)
     return cascade
-
-
-def _check_rgb(rgb: object) -> None:
-    if (
-        not isinstance(rgb, np.ndarray)
-        or rgb.dtype != np.uint8
-        or rgb.ndim != 3
-        or rgb.shape[2] != 3
-    ):
-        got = (
-            f"{rgb.dtype} array of shape {rgb.shape}"
-            if isinstance(rgb, np.ndarray)
-            else type(rgb).__name__
-        )
-        raise ValueError(f"rgb: expected an (H, W, 3) uint8 RGB array, got {got}")
 
 
 def _check_search(search: FaceSearch) -> None:
