@@ -6,9 +6,12 @@ import json
 import os
 import shutil
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from kinectd.transport import Transport
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "node"
 NPM = shutil.which("npm")
@@ -56,3 +59,11 @@ def node_example() -> Path:
             pytest.fail(f"npm ci in {EXAMPLE} failed:\n{proc.stdout}\n{proc.stderr}")
         assert _installed_matches_lockfile()
     return EXAMPLE
+
+
+@pytest.fixture
+def transport() -> Iterator[Transport]:
+    """One ZeroMQ context for the test (closed after it)."""
+    t = Transport()
+    yield t
+    t.close()

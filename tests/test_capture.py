@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -36,13 +35,6 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
         Config(),
     )
     return out
-
-
-@pytest.fixture
-def transport() -> Iterator[Transport]:
-    t = Transport()
-    yield t
-    t.close()
 
 
 def _recorded_depths(path: Path) -> list[np.ndarray]:

@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -215,13 +214,6 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
         Config(),
     )
     return out
-
-
-@pytest.fixture
-def transport() -> Iterator[Transport]:
-    t = Transport()
-    yield t
-    t.close()
 
 
 def _run_in_process(

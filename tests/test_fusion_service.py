@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -50,13 +49,6 @@ def frame_sets(tmp_path_factory: pytest.TempPathFactory) -> list[list[FrameMessa
         by_sensor[frame.sensor].append(frame)
     count = min(len(v) for v in by_sensor.values())
     return [[by_sensor[s][i] for s in SENSORS] for i in range(count)]
-
-
-@pytest.fixture
-def transport() -> Iterator[Transport]:
-    t = Transport()
-    yield t
-    t.close()
 
 
 @dataclasses.dataclass

@@ -10,7 +10,6 @@ import subprocess
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -374,13 +373,6 @@ def live_sets(takes: tuple[Path, Path]) -> list[list[FrameMessage]]:
         by_sensor[frame.sensor].append(frame)
     count = min(len(v) for v in by_sensor.values())
     return [[by_sensor["k0"][i], by_sensor["k1"][i]] for i in range(count)]
-
-
-@pytest.fixture
-def transport() -> Iterator[Transport]:
-    t = Transport()
-    yield t
-    t.close()
 
 
 @pytest.mark.slow
