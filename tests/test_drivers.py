@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -138,15 +138,16 @@ PERIOD_NS = 33_333_333
 
 
 def _costly_lap(
-    clock: ManualClock, cost_s: float, count: int = 300
+    clock: ManualClock, cost_s: Callable[[int], float], count: int = 300
 ) -> Iterator[tuple[int, DriverFrame]]:
-    """Items one period apart that each take ``cost_s`` of the clock to produce (rendering)."""
+    """Items one period apart; item k takes ``cost_s(k)`` of the clock to produce (rendering,
+    decoding, a stalled host)."""
     for k in range(count):
-        clock.advance(cost_s)
+        clock.advance(cost_s(k))
         yield k * PERIOD_NS, DriverFrame(device_ts_us=k * 33_333, frame_index=k)
 
 
-def _anchored(clock: ManualClock, cost_s: float, late_s: float) -> PacedStream:
+def _anchored(clock: ManualClock, cost_s: Callable[[int], float], late_s: float) -> PacedStream:
     """A stream whose item 0 was due ``late_s`` before now (a process that started late)."""
     anchor = Anchor(epoch_ns=clock.monotonic_ns() - round(late_s * 1e9), origin_ns=0)
     return PacedStream(
@@ -160,7 +161,7 @@ def _anchored(clock: ManualClock, cost_s: float, late_s: float) -> PacedStream:
 
 def test_an_anchored_stream_that_started_late_skips_to_catch_up() -> None:
     clock = ManualClock(start_ns=10**12)
-    stream = _anchored(clock, cost_s=0.001, late_s=2.0)  # cheap items: a recording
+    stream = _anchored(clock, lambda k: 0.001, late_s=2.0)  # cheap items: a recording
     frame = stream.read(timeout_s=1.0)
     assert frame is not None
     # ~2 s of frames skipped (less the 3 periods a late frame may be), and caught up.
@@ -177,12 +178,26 @@ def test_an_anchored_stream_slower_than_real_time_plays_on_late() -> None:
     # Items that cost 40 ms against a 33 ms period (the simulator rendering on a busy host):
     # skipping them cannot catch up, so the stream must not skip for ever and publish nothing.
     clock = ManualClock(start_ns=10**12)
-    stream = _anchored(clock, cost_s=0.040, late_s=0.5)
+    stream = _anchored(clock, lambda k: 0.040, late_s=0.5)
     frames = [stream.read(timeout_s=1.0) for _ in range(100)]
     delivered = [f for f in frames if f is not None]
     assert len(delivered) >= 90
-    assert stream.behind >= 1
-    # Each fall-behind skips at most one item before it gives up.
-    assert stream.skipped <= 2 * stream.behind
+    assert stream.behind == 1
+    assert stream.skipped == 1  # one skip showed that skipping does not catch up
+    indices = [f.frame_index for f in delivered]
+    assert indices == list(range(indices[0], indices[0] + len(indices)))
+
+
+def test_a_stall_while_catching_up_does_not_leave_the_stream_behind() -> None:
+    # A recording (cheap items) started 0.5 s late; while it skips to catch up, the host
+    # stalls for 0.1 s on one item. It must still end up on the shared time line, so that
+    # it is simultaneous with the other processes again.
+    clock = ManualClock(start_ns=10**12)
+    stream = _anchored(clock, lambda k: 0.1 if k == 5 else 0.001, late_s=0.5)
+    got = [stream.read(timeout_s=1.0) for _ in range(40)]
+    delivered = [f for f in got if f is not None]
+    assert stream.behind == 1  # the stall made one skip look useless
+    last_due_ns = 10**12 - 500_000_000 + delivered[-1].frame_index * PERIOD_NS
+    assert abs(clock.monotonic_ns() - last_due_ns) < PERIOD_NS
     indices = [f.frame_index for f in delivered]
     assert indices == sorted(indices)

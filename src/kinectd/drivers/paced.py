@@ -13,9 +13,10 @@ stay as simultaneous as they were recorded, whenever each process started. Items
 more than ``OVERDUE_PERIODS`` frame periods overdue are skipped, as a live sensor's frames
 are lost while nobody reads them (a shorter lag, a busy moment, is caught up). Skipping only
 helps a source whose items cost less than a period to produce (a recording): when the next
-item is later still than the one skipped (the simulator rendering slower than real time),
-the stream stops skipping and plays on from there, late, re-anchored to that item, and says
-so once; otherwise it would render and skip forever and publish nothing.
+item is later still than the one skipped (the simulator rendering slower than real time, or
+a busy host), skipping stops and overdue items are delivered at once, late, until one is on
+time again (then skipping may resume); otherwise such a source would render and skip for
+ever and publish nothing. The anchor never moves, so a stream that can catch up does.
 """
 
 from __future__ import annotations
@@ -59,7 +60,8 @@ class PacedStream:
         self._make_lap = make_lap
         self._anchor = anchor
         self.skipped = 0  # items dropped for being overdue (anchored streams only)
-        self.behind = 0  # times the stream gave up catching up and was re-anchored
+        self.behind = 0  # times skipping did not catch up (then overdue items are delivered)
+        self._skipping_helps = True
         self._pacing = pacing
         self._loop = loop
         self._clock = clock
@@ -83,15 +85,16 @@ class PacedStream:
 
     def read(self, timeout_s: float) -> DriverFrame | None:
         item = self._peek()
-        while item is not None and self._overdue(item[0]):
+        if item is not None and not self._overdue(item[0]):
+            self._skipping_helps = True  # on time again
+        while self._skipping_helps and item is not None and self._overdue(item[0]):
             late_ns = self._late_ns(item[0])
             self._pending = None
             self._last = item  # a skipped item still ends its lap: the next one continues it
             self.skipped += 1
             item = self._peek()
             if item is not None and self._late_ns(item[0]) >= late_ns:
-                self._fall_behind(item[0])  # skipping cannot catch up: play on, late
-                break
+                self._fell_behind()  # the next item came later still: deliver it, late
         if item is None:
             return None
         t_ns, frame = item
@@ -147,16 +150,15 @@ class PacedStream:
             return 0
         return self._clock.monotonic_ns() - (self._anchor.epoch_ns + t_ns - self._anchor.origin_ns)
 
-    def _fall_behind(self, t_ns: int) -> None:
-        """Re-anchor so that the item stamped ``t_ns`` is due now."""
+    def _fell_behind(self) -> None:
         if self.behind == 0:
             log.warning(
-                "frames cost more than their period to produce: %d skipped without catching "
-                "up; playing on late (this sensor is no longer simultaneous with the others)",
+                "frames cost more than their period to produce: skipping does not catch up "
+                "(%d skipped); delivering them late until one is on time",
                 self.skipped,
             )
         self.behind += 1
-        self._anchor = Anchor(self._clock.monotonic_ns(), t_ns)
+        self._skipping_helps = False
 
     def _wait_until(self, t_ns: int, timeout_s: float) -> bool:
         """Sleep until the item stamped ``t_ns`` is due; False if that is beyond the timeout."""
