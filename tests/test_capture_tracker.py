@@ -35,6 +35,7 @@ from kinectd.sim.truth import load_truth
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.transport import Transport
+from nomediapipe import kinectd_without_mediapipe
 
 SENSOR = """
 [[sensors]]
@@ -184,22 +185,10 @@ def test_status_reports_the_tracker_cost(tracked: Received) -> None:
 
 
 def test_without_mediapipe_the_capture_process_stops_at_start_up(tmp_path: Path) -> None:
-    # mediapipe made unimportable before kinectd runs, exactly as `python -m kinectd` would.
-    code = (
-        "import sys; sys.modules['mediapipe'] = None\n"
-        "from kinectd.cli import main\n"
-        "sys.exit(main(sys.argv[1:]))\n"
-    )
     endpoint = tmp_path / "k0.ipc"
     config = _config(tmp_path, "blazepose", every=3)
     args = ["capture", "--sensor", "k0", "--config", str(config), "--endpoint", f"ipc://{endpoint}"]
-    proc = subprocess.run(
-        [sys.executable, "-c", code, *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    proc = kinectd_without_mediapipe(args)
     assert proc.returncode == 2, proc.stderr
     assert "sensor 'k0': skeleton = \"blazepose\"" in proc.stderr
     assert "pip install 'kinectd[tracker]'" in proc.stderr
@@ -302,21 +291,10 @@ def test_frames_from_older_writers_read_as_driver_skeletons() -> None:
 def test_kinectd_run_refuses_to_start_without_mediapipe(tmp_path: Path) -> None:
     # Without the extra, `kinectd run` says so once per user of it and starts no child,
     # rather than capture processes failing and being restarted with backoff.
-    code = (
-        "import sys; sys.modules['mediapipe'] = None\n"
-        "from kinectd.cli import main\n"
-        "sys.exit(main(sys.argv[1:]))\n"
-    )
     config = _config(tmp_path, "blazepose", every=2)
     with config.open("a") as f:
         f.write('\n[fusion.facing]\nface_detector = "blazeface"\n')
-    proc = subprocess.run(
-        [sys.executable, "-c", code, "run", "--config", str(config)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    proc = kinectd_without_mediapipe(["run", "--config", str(config)])
     assert proc.returncode == 2, proc.stderr
     errors = [line for line in proc.stderr.splitlines() if "ERROR" in line]
     assert len(errors) == 2, proc.stderr

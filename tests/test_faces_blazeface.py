@@ -10,8 +10,6 @@ Measurements against the Haar path are in bench/faces.py, not here.
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -46,6 +44,7 @@ from kinectd.tracking.blazepose import (
     _inside,
 )
 from kinectd.vision.faces import HaarFaceDetector
+from nomediapipe import kinectd_without_mediapipe
 
 RGB = np.ndarray
 # The fusion's search (FacingParams' defaults when this was written, pinned so that retuning
@@ -364,20 +363,8 @@ def test_fuse_without_mediapipe_says_how_to_install_it(tmp_path: Path) -> None:
     config = tmp_path / "config.toml"
     config.write_text('[fusion.facing]\nface_detector = "blazeface"\n', encoding="utf-8")
     out = tmp_path / "fused.mcap"
-    # mediapipe made unimportable before kinectd runs, exactly as `python -m kinectd` would.
-    code = (
-        "import sys; sys.modules['mediapipe'] = None\n"
-        "from kinectd.cli import main\n"
-        "sys.exit(main(sys.argv[1:]))\n"
-    )
     args = ["fuse", str(rec), "--out", str(out), "--config", str(config)]
-    proc = subprocess.run(
-        [sys.executable, "-c", code, *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    proc = kinectd_without_mediapipe(args)
     assert proc.returncode == 1, proc.stderr
     assert 'fusion.facing.face_detector = "blazeface"' in proc.stderr
     assert "pip install 'kinectd[tracker]'" in proc.stderr

@@ -7,8 +7,6 @@ line, and ``kinectd fuse`` / ``evaluate`` on the output.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +25,7 @@ from kinectd.protocol.messages import FrameMessage, frame_from_envelope, truth_f
 from kinectd.recording.mcap_file import RecordedMessage, read_metadata, read_recording
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
+from nomediapipe import kinectd_without_mediapipe
 
 HEAD = KINECT_V1.index("Head")
 TRUNK = [KINECT_V1.index(j) for j in ("HipCenter", "Spine", "ShoulderCenter")]
@@ -207,20 +206,8 @@ def test_bad_arguments_are_refused(
 
 
 def test_without_mediapipe_track_stops_with_the_install_command(take: Take, tmp_path: Path) -> None:
-    # mediapipe made unimportable before kinectd runs, exactly as `python -m kinectd` would.
-    code = (
-        "import sys; sys.modules['mediapipe'] = None\n"
-        "from kinectd.cli import main\n"
-        "sys.exit(main(sys.argv[1:]))\n"
-    )
     out = tmp_path / "out.mcap"
-    proc = subprocess.run(
-        [sys.executable, "-c", code, "track", str(take.raw), "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    proc = kinectd_without_mediapipe(["track", str(take.raw), "--out", str(out)])
     assert proc.returncode == 1, proc.stderr
     assert "needs mediapipe" in proc.stderr
     assert "pip install 'kinectd[tracker]'" in proc.stderr
