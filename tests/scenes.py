@@ -13,14 +13,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from kinectd.fusion.facing import SensorView
+from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.types import SensorCalibration, SensorFrame
 from kinectd.geometry.camera import KINECT_V1_DEPTH, KINECT_V1_RGB, invert_rigid, look_at
 from kinectd.geometry.camera import transform_points as transform
+from kinectd.sim.motion import facing_angle_deg
+from kinectd.sim.rig import ring_rig
+from kinectd.sim.scene import simulate_sequence
 from kinectd.skeleton import KINECT_V1, TrackingState
 
 FloatArray = npt.NDArray[np.float64]
@@ -195,3 +200,32 @@ def candidates_world(frames: Sequence[SensorFrame]) -> FloatArray:
         world = transform(f.calibration.world_from_sensor, np.where(finite, f.joints_m, 0.0))
         out.append(np.where(finite, world, np.nan))
     return np.stack(out)
+
+
+@dataclass(frozen=True)
+class FaceTally:
+    """Sensors whose faces the fusion detected: in front (< 30 deg) and behind (> 120 deg)."""
+
+    front_hits: int
+    front_total: int
+    back_hits: int
+    back_total: int
+
+
+def faces_by_facing_angle(fuser: Fuser, seconds: float) -> FaceTally:
+    """Run ``fuser`` on a simulated ``turn_in_place`` take (4-sensor ring, seed 4) and count,
+    per sensor frame, whether the fusion detected a face, by the truth's facing angle."""
+    rig = ring_rig(4)
+    rng = np.random.default_rng(4)
+    front_hits = front_total = back_hits = back_total = 0
+    for truth, frames in simulate_sequence("turn_in_place", seconds, rig, rng):
+        s = fuser.step(frames)
+        for f in frames:
+            angle = float(facing_angle_deg(truth, f.calibration.position_m))
+            if angle < 30.0:
+                front_total += 1
+                front_hits += f.sensor in s.faces_detected
+            elif angle > 120.0:
+                back_total += 1
+                back_hits += f.sensor in s.faces_detected
+    return FaceTally(front_hits, front_total, back_hits, back_total)

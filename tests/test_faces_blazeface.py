@@ -33,9 +33,6 @@ from kinectd.fusion.params import (
 from kinectd.fusion.types import FaceBox, FaceSearch
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 from kinectd.services.face_detectors import build_face_detector
-from kinectd.sim.motion import facing_angle_deg
-from kinectd.sim.rig import ring_rig
-from kinectd.sim.scene import simulate_sequence
 from kinectd.tracking.blazepose import (
     FACE_KIND_BLAZEFACE,
     BlazeFaceDetector,
@@ -45,6 +42,7 @@ from kinectd.tracking.blazepose import (
 )
 from kinectd.vision.faces import HaarFaceDetector
 from nomediapipe import kinectd_without_mediapipe
+from scenes import faces_by_facing_angle
 
 RGB = np.ndarray
 # The fusion's search (FacingParams' defaults when this was written, pinned so that retuning
@@ -377,22 +375,9 @@ def test_fuse_without_mediapipe_says_how_to_install_it(tmp_path: Path) -> None:
 def test_fuser_with_blazeface_sees_faces_only_for_sensors_the_actor_faces(
     blaze: BlazeFaceDetector,
 ) -> None:
-    rig = ring_rig(4)
-    rng = np.random.default_rng(4)
     params = FusionParams(facing=FacingParams(detector=FacingDetector.FACE))
-    fuser = Fuser(params, face_detector=blaze)
-    front_hits = front_total = back_hits = back_total = 0
-    for truth, frames in simulate_sequence("turn_in_place", 1.5, rig, rng):
-        s = fuser.step(frames)
-        for f in frames:
-            angle = float(facing_angle_deg(truth, f.calibration.position_m))
-            if angle < 30.0:
-                front_total += 1
-                front_hits += f.sensor in s.faces_detected
-            elif angle > 120.0:
-                back_total += 1
-                back_hits += f.sensor in s.faces_detected
-    assert front_total > 20
-    assert back_total > 20
-    assert front_hits / front_total >= 0.8
-    assert back_hits == 0
+    tally = faces_by_facing_angle(Fuser(params, face_detector=blaze), 1.5)
+    assert tally.front_total > 20
+    assert tally.back_total > 20
+    assert tally.front_hits / tally.front_total >= 0.8
+    assert tally.back_hits == 0

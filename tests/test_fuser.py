@@ -50,6 +50,7 @@ from scenes import (
     PERIOD_US,
     J,
     candidates_world,
+    faces_by_facing_angle,
     rig_at,
     sensor_frames,
     standing_skeleton,
@@ -733,22 +734,10 @@ def test_positions_are_world_positions_of_the_chosen_sensor() -> None:
 def test_real_haar_cascades_see_faces_only_for_sensors_the_actor_faces() -> None:
     from kinectd.vision.faces import HaarFaceDetector
 
-    rig = ring_rig(4)
-    rng = np.random.default_rng(4)
-    fuser = Fuser(face_detector=HaarFaceDetector())
-    front_hits = front_total = back_hits = 0
-    for truth, frames in simulate_sequence("turn_in_place", 2.0, rig, rng):
-        s = fuser.step(frames)
-        for f in frames:
-            angle = float(facing_angle_deg(truth, f.calibration.position_m))
-            if angle < 30.0:
-                front_total += 1
-                front_hits += f.sensor in s.faces_detected
-            elif angle > 120.0:
-                back_hits += f.sensor in s.faces_detected
-    assert front_total > 20
-    assert front_hits / front_total >= 0.8
-    assert back_hits == 0
+    tally = faces_by_facing_angle(Fuser(face_detector=HaarFaceDetector()), 2.0)
+    assert tally.front_total > 20
+    assert tally.front_hits / tally.front_total >= 0.8
+    assert tally.back_hits == 0
 
 
 def test_frame_set_time_stepping_back_does_not_break_the_filter() -> None:
