@@ -6,6 +6,7 @@ mid-run: the supervisor restarts it and the fusion worker takes its frames again
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -202,3 +203,40 @@ def test_record_start_and_stop_through_the_control_socket(
     topics = {t.topic: t.messages for t in summarize(out).topics}
     assert topics.get("skeleton.unified", 0) > 20, topics  # the bus, written down
     assert topics.get("frame.k0", 0) > 20
+
+
+def _child_pid(log_path: Path, name: str) -> int:
+    return int(re.findall(rf"{re.escape(name)}: started \(pid (\d+)", log_path.read_text())[-1])
+
+
+def test_a_stopped_capture_process_is_not_waited_for_and_rejoins_after_sigcont(
+    pipeline: tuple[Path, Path, str],
+) -> None:
+    """SIGSTOP (a hung process, a debugger): the others' sets go on without it; SIGCONT
+    brings it back into the sets."""
+    _, log_path, endpoint = pipeline
+    _skeletons(endpoint, 10)
+    pid = _child_pid(log_path, "capture.k1")
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        stopped = _skeletons(endpoint, 60)
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    assert len(stopped) == 60, "the sets stopped with one capture process"
+    assert [n for _, n in stopped[-30:]] == [1] * 30  # k0 alone, not waiting for k1
+    resumed = _skeletons(endpoint, 300)
+    assert 2 in [n for _, n in resumed], "k1 never came back after SIGCONT"
+    assert _child_pid(log_path, "capture.k1") == pid  # the same process: not restarted
+
+
+def test_a_killed_fusion_worker_is_restarted_and_skeletons_resume(
+    pipeline: tuple[Path, Path, str],
+) -> None:
+    _, log_path, endpoint = pipeline
+    _skeletons(endpoint, 10)
+    pid = _child_pid(log_path, "fusion")
+    os.kill(pid, signal.SIGKILL)
+    got = _skeletons(endpoint, 30, timeout_s=60.0)
+    assert len(got) == 30, log_path.read_text()
+    assert _child_pid(log_path, "fusion") != pid
+    assert "fusion: killed by SIGKILL" in log_path.read_text()
