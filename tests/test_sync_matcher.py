@@ -113,6 +113,7 @@ def _check_accounting(matcher: FrameSetMatcher[Item]) -> None:
         s.frames_dropped_late
         + s.frames_dropped_duplicate
         + s.frames_dropped_backwards
+        + s.frames_dropped_future
         + s.frames_dropped_tolerance
         + s.frames_dropped_sparse
     )
@@ -486,10 +487,11 @@ def test_frames_beyond_the_tolerance_are_dropped() -> None:
 
 
 def test_flush_emits_everything_pending_in_time_order() -> None:
-    params = MatcherParams(sensors=("a", "b", "c"))
+    # Stamps up to 1 s ahead are trusted here (max_ahead_ns), so that with now_ns far behind
+    # them nothing times out; c (configured) never sends.
+    params = MatcherParams(sensors=("a", "b", "c"), max_ahead_ns=2 * 10**9)
     matcher: FrameSetMatcher[Item] = FrameSetMatcher(params)
     frames = [f for f in _frames({"a": _clock(0.0), "b": _clock(3.0)}, 1.0)]
-    # now_ns far behind the stamps: nothing times out, and c (configured) never sends.
     for ts, name, i in frames:
         assert matcher.push(name, ts, (name, i), 0) == []
     assert matcher.pending_frames == len(frames)
@@ -621,6 +623,12 @@ def test_live_sets_leave_within_the_wait_budget(
     _check_sets([fs for _, fs in emitted], params)
     _check_accounting(matcher)
     delays_ns = [at_ns - fs.reference_ns for at_ns, fs in emitted if at_ns >= 0]
-    assert max(delays_ns[1:], default=0) <= params.wait_budget_ns + 2 * MS
+    # The budget counts from when the awaited sensor's frames arrive (its measured lag, the
+    # median of its link's latency plus jitter), not from the stamp.
+    lag_ns = max(link_ns.values()) + 5 * MS
+    assert max(delays_ns[1:], default=0) <= params.wait_budget_ns + lag_ns + 2 * MS
     # The first set waits for the grid too, whose first centre may precede the first frame.
-    assert delays_ns[0] <= params.wait_budget_ns + PERIOD_NS // 2 + 2 * MS
+    assert delays_ns[0] <= params.wait_budget_ns + lag_ns + PERIOD_NS // 2 + 2 * MS
+    # ... and never later than the lag that was measured for the sensors.
+    measured_ns = max(v for v in matcher.arrival_lags_ns.values() if v is not None)
+    assert measured_ns <= lag_ns

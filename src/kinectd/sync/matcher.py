@@ -82,7 +82,7 @@ import dataclasses
 import itertools
 import operator
 from collections import deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Generic, TypeVar
@@ -96,6 +96,13 @@ DEFAULT_TOLERANCE_NS = 16_666_667  # half a 30 fps period
 DEFAULT_WAIT_BUDGET_NS = 50_000_000
 DEFAULT_ABSENT_AFTER_NS = 100_000_000  # three periods: one lost frame is not an absence
 DEFAULT_RELEARN_PHASE_AFTER_NS = 1_000_000_000  # a capture process restarts in seconds
+# Trust in stamps ahead of the fusion clock: none is ahead on one host (a frame is stamped
+# before it arrives), so this is what clock offsets may be wrong by (NTP over the internet:
+# tens of ms), plus three 30 fps periods of margin.
+DEFAULT_MAX_AHEAD_NS = 150_000_000
+# A run of this many frames at one new offset is a clock step (0.27 s at 30 fps): a single
+# wild stamp, or a few, never re-anchors a sensor.
+DEFAULT_REANCHOR_FRAMES = 8
 
 # Phase smoothing: the phase is the mean of a sensor's first frames' offsets, then an
 # exponential average moving by 1/64 of each deviation. That cuts 3 ms host jitter on two
@@ -105,6 +112,11 @@ _PHASE_GAIN_DIV = 64
 # The cut moves only for a gap wider than the current one by an eighth of a period, far above
 # the smoothed phases' noise, so jitter cannot make sets alternate between two cuts.
 _RECUT_MARGIN_DIV = 8
+# A sensor's arrival lag is the second largest of its last 16 frames' (now - stamp), half a
+# second at 30 fps: while a queue builds up under load it trails the newest frame's lag by
+# one frame (a median would trail by eight, and every frame would miss its deadline), one
+# frame stuck in a burst does not move it, and it forgets a lag half a second after it went.
+_LAG_WINDOW = 16
 
 
 def _check_int(key: str, value: object, *, low: int, high: int | None = None) -> None:
@@ -159,6 +171,10 @@ class MatcherParams:
     * ``relearn_phase_after_ns``: a sensor silent this long has its phase forgotten and
       learned afresh from its next frame (a restarted capture process exposes at another
       phase); shorter gaps (burst drops, USB hiccups) keep it. At least ``absent_after_ns``.
+    * ``max_ahead_ns``: a frame whose corrected stamp is more than this ahead of ``now_ns`` is
+      dropped (``frames_dropped_future``): no clock can be trusted that far off.
+    * ``reanchor_frames``: this many dropped frames of one sensor in a row (ahead of the
+      bound, or going backwards) at one consistent offset re-anchor it: its clock stepped.
     """
 
     sensors: tuple[str, ...]
@@ -169,6 +185,8 @@ class MatcherParams:
     frame_period_ns: int = DEFAULT_FRAME_PERIOD_NS
     absent_after_ns: int = DEFAULT_ABSENT_AFTER_NS
     relearn_phase_after_ns: int = DEFAULT_RELEARN_PHASE_AFTER_NS
+    max_ahead_ns: int = DEFAULT_MAX_AHEAD_NS
+    reanchor_frames: int = DEFAULT_REANCHOR_FRAMES
 
     def __post_init__(self) -> None:
         sensors = _checked_sensors(self.sensors)
@@ -178,6 +196,8 @@ class MatcherParams:
         _check_int("absent_after_ns", self.absent_after_ns, low=self.frame_period_ns)
         _check_int("relearn_phase_after_ns", self.relearn_phase_after_ns, low=self.absent_after_ns)
         _check_int("min_sensors", self.min_sensors, low=1, high=len(sensors))
+        _check_int("max_ahead_ns", self.max_ahead_ns, low=0)
+        _check_int("reanchor_frames", self.reanchor_frames, low=2)
         offsets = _checked_offsets(self.clock_offsets_ns, sensors)
         # Own immutable copies: a caller's list or dict changed later must not change us.
         object.__setattr__(self, "sensors", sensors)
@@ -221,10 +241,12 @@ class MatcherStats:
     frames_dropped_late: int = 0  # fell into a slot already emitted or passed
     frames_dropped_duplicate: int = 0  # a second frame of its sensor for one set
     frames_dropped_backwards: int = 0  # stamp not newer than its sensor's newest
+    frames_dropped_future: int = 0  # stamped more than max_ahead_ns ahead of now
     frames_dropped_tolerance: int = 0  # farther than tolerance_ns from its set's reference
     frames_dropped_sparse: int = 0  # in a set discarded for having < min_sensors frames
     sets_discarded_sparse: int = 0
     frames_unknown_sensor: int = 0
+    sensors_reanchored: int = 0  # clock steps followed (not frames: every sensor, each time)
 
 
 @dataclass(frozen=True, slots=True)
@@ -245,6 +267,15 @@ class _Track(Generic[T]):
     start_ns: int | None = None  # where its window in the next slot begins (earlier: late)
     last_used_ns: int | None = None  # stamp of its frame in the last slot it filled
     fresh: bool = False  # phase just learned from one frame: the cut is re-chosen freely
+    lags_ns: deque[int] = field(default_factory=lambda: deque(maxlen=_LAG_WINDOW))
+    lag_ns: int | None = None  # how late its frames arrive (see _LAG_WINDOW)
+    step_ns: int = 0  # added to its stamps since its clock stepped (re-anchoring)
+    reanchors: int = 0
+    run: list[tuple[int, int]] = field(default_factory=list)  # dropped (stamp, lag) in a row
+
+    def add_lag(self, lag_ns: int) -> None:
+        self.lags_ns.append(lag_ns)
+        self.lag_ns = sorted(self.lags_ns)[-2] if len(self.lags_ns) > 1 else lag_ns
 
     def restart_phase(self, phase_ns: int | None) -> None:
         """Forget the learned phase; start again from ``phase_ns`` (one frame's offset)."""
@@ -260,6 +291,7 @@ class _Survey:
     counts: dict[str, int]  # sensor -> frames queued in its window (1 unless duplicated)
     waiting: bool  # a live sensor has nothing queued, so its frame may still come
     next_offset: int | None  # slots ahead to the first queued frame beyond this slot
+    lag_ns: int = 0  # how late the awaited sensors' frames arrive: the budget starts then
 
 
 def _round_div(value: int, divisor: int) -> int:
@@ -301,6 +333,23 @@ class FrameSetMatcher(Generic[T]):
         """Frames accepted but not yet emitted or dropped."""
         return sum(len(track.queue) for track in self._tracks.values())
 
+    @property
+    def arrival_lags_ns(self) -> dict[str, int | None]:
+        """Per sensor: how much later than their corrected stamps its frames arrive (the
+        second largest ``now_ns - stamp`` of its last 16; None before its first): its
+        deadlines run that much later."""
+        return {name: track.lag_ns for name, track in self._tracks.items()}
+
+    @property
+    def clock_steps_ns(self) -> dict[str, int]:
+        """Per sensor: what re-anchoring adds to its stamps (0 until its clock stepped)."""
+        return {name: track.step_ns for name, track in self._tracks.items()}
+
+    @property
+    def reanchors(self) -> dict[str, int]:
+        """Per sensor: how often its clock stepped and it was re-anchored."""
+        return {name: track.reanchors for name, track in self._tracks.items()}
+
     def push(self, sensor: str, ts_ns: int, item: T, now_ns: int) -> list[FrameSet[T]]:
         """Add one frame (stamp ``ts_ns`` on its sensor's clock) and emit the sets now ready.
 
@@ -308,8 +357,9 @@ class FrameSetMatcher(Generic[T]):
         stamp not newer than its sensor's previous one, is dropped and counted.
         """
         self._stats.frames_pushed += 1
-        self._enqueue(sensor, operator.index(ts_ns), item)
-        return self._drain(operator.index(now_ns), final=False)
+        now_ns = operator.index(now_ns)
+        self._enqueue(sensor, operator.index(ts_ns), item, now_ns)
+        return self._drain(now_ns, final=False)
 
     def poll(self, now_ns: int) -> list[FrameSet[T]]:
         """Emit the sets whose wait budget has run out by ``now_ns`` (and any now ready)."""
@@ -319,18 +369,100 @@ class FrameSetMatcher(Generic[T]):
         """End of stream: emit every pending frame's set, in time order, waiting for nothing."""
         return self._drain(0, final=True)
 
-    def _enqueue(self, sensor: str, ts_ns: int, item: T) -> None:
+    def _enqueue(self, sensor: str, ts_ns: int, item: T, now_ns: int) -> None:
         track = self._tracks.get(sensor) if isinstance(sensor, str) else None
         if track is None:
             self._stats.frames_unknown_sensor += 1
             return
-        corrected_ns = ts_ns + self._params.clock_offsets_ns.get(sensor, 0)
+        corrected_ns = ts_ns + self._params.clock_offsets_ns.get(sensor, 0) + track.step_ns
+        # A stamp far ahead would hold its sensor's queue (and, as its newest stamp, every
+        # later frame) hostage until the clock got there: it is not trusted.
+        if corrected_ns > now_ns + self._params.max_ahead_ns:
+            self._stats.frames_dropped_future += 1
+            self._note_step(track, corrected_ns, now_ns)
+            return
         # Each queue stays in stamp order; a restarted or stepped clock is not trusted.
         if track.newest_ns is not None and corrected_ns <= track.newest_ns:
             self._stats.frames_dropped_backwards += 1
+            self._note_step(track, corrected_ns, now_ns)
             return
+        track.add_lag(now_ns - corrected_ns)
+        # Far behind slots already passed: late. After stamps that went back, or on a sensor
+        # whose frames arrive far later than the others' (a clock behind theirs), that is a
+        # clock that stepped back; a host that merely delays every sensor's frames moves all
+        # lags, and the lag-shifted deadlines keep its frames in line.
+        stale_ns = track.start_ns is not None and track.start_ns - self._params.max_ahead_ns
+        if stale_ns and corrected_ns < stale_ns:
+            self._stats.frames_dropped_late += 1
+            if track.run or self._out_of_line(track):
+                self._note_step(track, corrected_ns, now_ns)
+            return
+        track.run.clear()
         track.newest_ns = corrected_ns
         track.queue.append(_Frame(corrected_ns, item))
+
+    def _note_step(self, track: _Track[T], corrected_ns: int, now_ns: int) -> None:
+        """Count a dropped frame towards a clock step: a run of them, each newer than the one
+        before and arriving at one lag (within half a period), is one."""
+        lag_ns = now_ns - corrected_ns
+        run = track.run
+        if run and (corrected_ns <= run[-1][0] or abs(lag_ns - run[0][1]) > self._half_ns):
+            run.clear()
+        run.append((corrected_ns, lag_ns))
+        if len(run) >= self._params.reanchor_frames:
+            self._reanchor(track)
+
+    def _reanchor(self, track: _Track[T]) -> None:
+        """Follow a stepped clock: move the sensor's stamps so that its frames arrive with the
+        lag they had before (or, never seen in line, the other sensors' lag), and learn its
+        phase and newest stamp afresh. Frames still queued came before the step: they keep
+        their stamps."""
+        lags_ns = sorted(lag_ns for _, lag_ns in track.run)
+        run_lag_ns = lags_ns[len(lags_ns) // 2]
+        target_ns = self._target_lag_ns(track)
+        track.step_ns += run_lag_ns - target_ns
+        track.run.clear()
+        track.lags_ns.clear()  # measured on the old stamps
+        track.add_lag(target_ns)
+        track.restart_phase(None)
+        track.newest_ns = track.queue[-1].ts_ns if track.queue else None
+        track.reanchors += 1
+        self._stats.sensors_reanchored += 1
+
+    def _target_lag_ns(self, track: _Track[T]) -> int:
+        """Its own lag from before the step, unless that was already out of line with the
+        other sensors' (a clock wrong from the start): then theirs."""
+        others = sorted(
+            t.lag_ns for t in self._tracks.values() if t is not track and t.lag_ns is not None
+        )
+        own_ns = track.lag_ns
+        if not others:
+            return own_ns if own_ns is not None else 0
+        others_ns = others[len(others) // 2]
+        if own_ns is not None and abs(own_ns - others_ns) <= self._params.max_ahead_ns:
+            return own_ns
+        return others_ns
+
+    def _lag_floor_ns(self, without: _Track[T] | None = None) -> int | None:
+        """The smallest arrival lag of the sensors (other than ``without``); None: unknown."""
+        lags = [
+            t.lag_ns for t in self._tracks.values() if t is not without and t.lag_ns is not None
+        ]
+        return min(lags) if lags else None
+
+    def _out_of_line(self, track: _Track[T]) -> bool:
+        """Its frames arrive more than ``max_ahead_ns`` later than another sensor's: its clock
+        is behind theirs (or its link that slow); it is not waited for, nor lays the grid."""
+        floor_ns = self._lag_floor_ns(without=track)
+        if track.lag_ns is None or floor_ns is None:
+            return False
+        return track.lag_ns - floor_ns > self._params.max_ahead_ns
+
+    def _lag_allowance_ns(self, tracks: Iterable[_Track[T]]) -> int:
+        """How much later than their stamps these sensors' frames are expected (>= 0): the
+        wait budget counts from then, so frames late by a steady transport delay or queue
+        (an overloaded host) are still waited for."""
+        return max([0, *(t.lag_ns for t in tracks if t.lag_ns is not None)])
 
     def _drain(self, now_ns: int, *, final: bool) -> list[FrameSet[T]]:
         """Emit (or pass, if empty) slots in grid order while they are ready."""
@@ -340,7 +472,7 @@ class FrameSetMatcher(Generic[T]):
         ref_ns = self._next_ref_ns
         while ref_ns is not None and self.pending_frames:
             survey = self._survey(ref_ns)
-            timed_out = final or now_ns >= ref_ns + self._params.wait_budget_ns
+            timed_out = final or now_ns >= ref_ns + survey.lag_ns + self._params.wait_budget_ns
             if survey.waiting and not timed_out:
                 break
             if survey.counts:
@@ -362,12 +494,20 @@ class FrameSetMatcher(Generic[T]):
         phases from it and the cut goes straight to the widest gap between them; the first
         slot is centred on them.
         """
-        heads = {name: t.queue[0].ts_ns for name, t in self._tracks.items() if t.queue}
+        # A grid laid on a clock far behind the others' would hold their frames back that far.
+        heads = {
+            name: t.queue[0].ts_ns
+            for name, t in self._tracks.items()
+            if t.queue and not self._out_of_line(t)
+        }
         if not heads:
             return False
         earliest_ns = min(heads.values())
-        everyone_queued = len(heads) == len(self._tracks)
-        if not (final or everyone_queued or now_ns >= earliest_ns + self._params.wait_budget_ns):
+        everyone_queued = all(t.queue for t in self._tracks.values())
+        lag_ns = self._lag_allowance_ns(self._tracks.values())
+        if not (
+            final or everyone_queued or now_ns >= earliest_ns + lag_ns + self._params.wait_budget_ns
+        ):
             return False
         for name, head_ns in heads.items():
             if head_ns < earliest_ns + self._period_ns:
@@ -380,6 +520,7 @@ class FrameSetMatcher(Generic[T]):
     def _survey(self, ref_ns: int) -> _Survey:
         """Drop frames of passed slots, then see where each sensor stands for slot ``ref_ns``."""
         survey = _Survey(ends_ns={}, counts={}, waiting=False, next_offset=None)
+        awaited: list[_Track[T]] = []
         for name, track in self._tracks.items():
             self._drop_passed(track, track.start_ns)
             if track.phase_ns is None and track.queue:
@@ -388,7 +529,9 @@ class FrameSetMatcher(Generic[T]):
             end_ns = ref_ns + (track.phase_ns or 0) + self._half_ns
             survey.ends_ns[name] = end_ns
             if not track.queue:
-                survey.waiting = survey.waiting or self._is_live(track, ref_ns)
+                if self._is_live(track, ref_ns):
+                    survey.waiting = True
+                    awaited.append(track)
                 continue
             count = self._count_before(track.queue, end_ns)
             if count:
@@ -397,6 +540,7 @@ class FrameSetMatcher(Generic[T]):
             offset = 1 + (track.queue[0].ts_ns - end_ns) // self._period_ns
             if survey.next_offset is None or offset < survey.next_offset:
                 survey.next_offset = offset
+        survey.lag_ns = self._lag_allowance_ns(awaited)
         return survey
 
     def _phase_from_head(self, track: _Track[T], ref_ns: int) -> None:
@@ -431,7 +575,14 @@ class FrameSetMatcher(Generic[T]):
         return count
 
     def _is_live(self, track: _Track[T], ref_ns: int) -> bool:
-        return self._heard_ns(track) >= ref_ns - self._params.absent_after_ns
+        """Heard from within ``absent_after_ns`` of the slot's centre, counting in how much
+        later than the earliest sensors' its frames arrive (a delayed or stepped-back clock
+        is not an absent one)."""
+        if self._out_of_line(track):
+            return False
+        floor_ns = self._lag_floor_ns()
+        behind_ns = max((track.lag_ns or 0) - (floor_ns or 0), 0)
+        return self._heard_ns(track) + behind_ns >= ref_ns - self._params.absent_after_ns
 
     def _heard_ns(self, track: _Track[T]) -> int:
         """Its newest stamp; the grid's origin for a sensor never heard from."""
@@ -445,7 +596,7 @@ class FrameSetMatcher(Generic[T]):
         """
         jump = survey.next_offset
         if survey.waiting and not final:
-            budget_ns = self._params.wait_budget_ns
+            budget_ns = self._params.wait_budget_ns + survey.lag_ns
             first_open = (now_ns - budget_ns - ref_ns) // self._period_ns + 1
             jump = first_open if jump is None else min(jump, first_open)
         return jump
@@ -553,3 +704,13 @@ class FrameSetMatcher(Generic[T]):
             timestamps_ns=MappingProxyType(stamps_ns),
             missing=missing,
         )
+
+
+def skip_backlog(sets: Sequence[FrameSet[T]], max_backlog_ns: int) -> list[FrameSet[T]]:
+    """The sets worth fusing of those ready at once: the ones within ``max_backlog_ns`` of the
+    newest. A consumer that fell behind skips the older ones instead of falling further
+    behind by fusing them."""
+    if not sets:
+        return []
+    newest_ns = max(frame_set.reference_ns for frame_set in sets)
+    return [fs for fs in sets if newest_ns - fs.reference_ns <= max_backlog_ns]
