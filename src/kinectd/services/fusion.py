@@ -41,7 +41,7 @@ from kinectd.protocol.messages import (
 )
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
-from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
+from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams, skip_backlog
 from kinectd.sync.offsets import ArrivalOffsetTracker
 from kinectd.systemd import Notifier
 from kinectd.transport import Poller, Replier, Subscriber, XPublisher
@@ -70,6 +70,9 @@ class FusionServiceParams:
     # The pipeline is healthy while a set was fused at most this long ago.
     healthy_within_s: float = 2.0
     max_wait_s: float = 0.05  # the loop's longest sleep: control requests are this fast
+    # Of the sets ready at once (a backlog: the worker fell behind), only those this close to
+    # the newest are fused; the older ones are skipped (counted), so latency cannot grow.
+    max_backlog_s: float = 0.1
 
 
 class RecordingControl(Protocol):
@@ -158,6 +161,9 @@ class FusionService:
         self.bad_messages: Counter[str] = Counter()
         self.skeleton_counts: Counter[str] = Counter()
         self.sets_fused = 0
+        self.sets_skipped = 0  # ready in a backlog behind newer sets: not fused
+        self._ready: list[FrameSet[FrameMessage]] = []
+        self._reanchors = dict.fromkeys(sensors, 0)
         # Active topic subscriptions (a subscriber to two prefixes counts twice).
         self.subscriptions = 0
         self._seq = 0
@@ -185,8 +191,8 @@ class FusionService:
         if len(ready) > 2 and ready[2]:
             self._serve_control()
         now_ns = self._clock.monotonic_ns()
-        for frame_set in self._matcher.poll(self._sync_now_ns(now_ns)):
-            self._fuse(frame_set)
+        self._ready += self._matcher.poll(self._sync_now_ns(now_ns))
+        self._fuse_ready()
         if now_ns >= self._next_status_ns:
             self._publish_status(now_ns)
         self._feed_watchdog(now_ns)
@@ -222,10 +228,21 @@ class FusionService:
         now_ns = self._clock.monotonic_ns()
         self._sensors[frame.sensor].add(frame, now_ns)
         stamp_ns = self._stamp_ns(frame, now_ns)
-        for frame_set in self._matcher.push(
-            frame.sensor, stamp_ns, frame, self._sync_now_ns(now_ns)
-        ):
-            self._fuse(frame_set)
+        self._ready += self._matcher.push(frame.sensor, stamp_ns, frame, self._sync_now_ns(now_ns))
+        self._log_reanchor(frame.sensor)
+
+    def _log_reanchor(self, sensor: str) -> None:
+        """Say so (on ``log.fusion`` too) when the matcher followed a sensor's clock step."""
+        count = self._matcher.reanchors[sensor]
+        if count == self._reanchors[sensor]:
+            return
+        self._reanchors[sensor] = count
+        log.warning(
+            "%s: its clock stepped; re-anchored (its stamps now move by %+.3f s, step %d)",
+            sensor,
+            self._matcher.clock_steps_ns[sensor] / 1e9,
+            count,
+        )
 
     def _bad(self, exc: ProtocolError) -> None:
         reason = str(exc).split(":", 1)[-1].strip()[:80]
@@ -250,7 +267,9 @@ class FusionService:
                 self.params.matcher.tolerance_ns / 1e6,
             )
         if self.params.sync_clock is SyncClock.ARRIVAL:
-            return stamp_ns + tracker.offset_ns
+            # Not after it arrived: while the median offset still holds a queue that has
+            # drained (or a clock that stepped), stamps would run ahead of the fusion clock.
+            return min(stamp_ns + tracker.offset_ns, received_ns)
         return stamp_ns
 
     def _sync_now_ns(self, now_ns: int) -> int:
@@ -260,6 +279,14 @@ class FusionService:
         return now_ns
 
     # ------------------------------------------------------------------ fusing
+
+    def _fuse_ready(self) -> None:
+        """Fuse the sets that became ready, skipping a backlog behind the newest."""
+        ready, self._ready = self._ready, []
+        fresh = skip_backlog(ready, round(self.params.max_backlog_s * 1e9))
+        self.sets_skipped += len(ready) - len(fresh)
+        for frame_set in fresh:
+            self._fuse(frame_set)
 
     def _fuse(self, frame_set: FrameSet[FrameMessage]) -> None:
         frames = list(frame_set.frames.values())
@@ -336,6 +363,13 @@ class FusionService:
                 "dropped_duplicate": m.frames_dropped_duplicate,
                 "dropped_backwards": m.frames_dropped_backwards,
                 "dropped_tolerance": m.frames_dropped_tolerance,
+                "dropped_future": m.frames_dropped_future,
+                "reanchored": m.sensors_reanchored,
+                "sets_skipped": self.sets_skipped,
+                "arrival_lag_ms": {
+                    k: None if v is None else v / 1e6
+                    for k, v in self._matcher.arrival_lags_ns.items()
+                },
                 "pending": self._matcher.pending_frames,
             },
             "sensors": {name: self._sensor_status(name, now_ns) for name in self._sensors},

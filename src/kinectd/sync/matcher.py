@@ -592,13 +592,17 @@ class FrameSetMatcher(Generic[T]):
         """How many slots an empty slot's grid may advance; None: nothing to advance to.
 
         Never past a slot whose frames may still come (a live sensor is awaited and the slot
-        has not timed out), so passing the empty slots cannot make any frame late.
+        has not timed out), so passing the empty slots cannot make any frame late; and never
+        beyond the queued frames: with none queued, the clock alone moves nothing. (After
+        the worker stalled, deadlines measured on the old lag have all passed, but its frames
+        still come, stamped where the grid stands: moving it to the clock would drop them
+        all as late, for good.)
         """
         jump = survey.next_offset
-        if survey.waiting and not final:
+        if jump is not None and survey.waiting and not final:
             budget_ns = self._params.wait_budget_ns + survey.lag_ns
             first_open = (now_ns - budget_ns - ref_ns) // self._period_ns + 1
-            jump = first_open if jump is None else min(jump, first_open)
+            jump = min(jump, first_open)
         return jump
 
     def _emit(self, ref_ns: int, survey: _Survey) -> FrameSet[T] | None:
