@@ -44,9 +44,10 @@ Grouping rule (a slot grid with per-sensor phases):
   two pairings. A sensor that (re)acquires a phase lets the cut be chosen afresh.
 * Emission, in increasing ``reference_ns``. A slot is emitted as soon as every live sensor
   has delivered its frame for it or a later frame (so none of its frames can still come),
-  otherwise once ``now_ns >= reference_ns + wait_budget_ns``. A sensor is live while its
-  newest stamp is no older than ``absent_after_ns`` before the slot's centre (sensors not
-  yet heard from count from the first frame); an absent sensor is not waited for, so a
+  otherwise once ``now_ns >= reference_ns + lag + wait_budget_ns`` (arrival lag, below).
+  A sensor is live while its newest stamp (plus how much later than the earliest sensor's
+  its frames arrive) is no older than ``absent_after_ns`` before the slot's centre
+  (sensors not yet heard from count from the first frame); an absent one is not waited for, so a
   stalled sensor delays a few sets by the budget and then none. Its phase is kept through
   short absences and forgotten after ``relearn_phase_after_ns`` of silence. The grid itself
   is laid once every sensor has sent a frame or the budget has passed since the earliest
@@ -55,8 +56,24 @@ Grouping rule (a slot grid with per-sensor phases):
 * Late frames. A frame falling into a slot that has already been emitted (or passed empty)
   is dropped: as a duplicate if its sensor is in that set, else as late. A stamp not newer
   than its sensor's newest stamp (a clock that went back) is dropped as backwards.
+* Arrival lag. Each sensor's lag (``now_ns`` minus corrected stamp: the transport delay,
+  or a queue on a busy host) is the second largest of its last 16 frames'. A slot's
+  deadline is ``reference_ns + lag + wait_budget_ns`` with the largest lag of the sensors it
+  waits for, so frames that come seconds late under load still meet their deadlines. The
+  grid never passes an empty slot on the clock's word alone (only to reach queued frames),
+  so after a stall the late frames still find their slots.
+* Bounded trust. A frame stamped more than ``max_ahead_ns`` ahead of ``now_ns`` is dropped
+  (``frames_dropped_future``) and never becomes its sensor's newest stamp, so one wild
+  stamp costs its own frame only. A sensor whose lag exceeds another's by more than
+  ``max_ahead_ns`` (its clock behind theirs) neither lays the grid nor is waited for.
+* Re-anchoring. ``reanchor_frames`` dropped frames of one sensor in a row (ahead of the
+  bound, going backwards, or, after those or on a sensor far behind the others, behind the
+  passed slots by more than ``max_ahead_ns``), each newer than the one before and arriving
+  within half a period of one lag, are a clock step: the sensor's stamps are moved so that
+  they arrive with its lag from before (or the others' lag, when its own was already out
+  of line), its phase and newest stamp are learned afresh (``sensors_reanchored``).
 
-Determinism: decisions depend only on the frames' corrected stamps, never on the order in
+Determinism: the sets depend only on the frames' corrected stamps, never on the order in
 which different sensors' frames arrive, as long as each set is complete or final before it
 times out: if every frame arrives less than ``wait_budget_ns - P`` after its stamp and no
 sensor goes absent, any interleaving that keeps each sensor's own order, with ``now_ns`` the
@@ -74,6 +91,12 @@ Limitations:
   ``relearn_phase_after_ns`` at a new phase is followed only at the smoothing's pace.
 * The first frames fix the first cut from single samples: with 3 ms jitter and two sensors
   near a tie it may start on the looser pairing and move once as the phases settle.
+* A clock step smaller than ``max_ahead_ns`` forward is not told from a change of delay:
+  the sensor is matched by its stamps, off by the step. A sensor whose delivery alone
+  falls behind the others' by more than ``max_ahead_ns`` is treated as a clock behind
+  theirs: re-anchored (counted), though its stamps were right.
+* With the lag growing faster than real time (a queue building up at once), frames miss
+  deadlines measured on the lag of a frame before: sets get smaller until the lag settles.
 """
 
 from __future__ import annotations
