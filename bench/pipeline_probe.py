@@ -41,6 +41,7 @@ from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import UNIFIED_TOPIC, SkeletonMessage, skeleton_from_envelope
 from kinectd.recording.mcap_file import Compression
+from kinectd.services.supervisor import die_with_parent
 from kinectd.transport import Transport
 
 STATUS_TOPIC = "status.fusion"
@@ -152,6 +153,7 @@ class Pipeline:
         return self._process.pid
 
     def start(self) -> None:
+        bench_pid = os.getpid()
         with self.log_path.open("wb") as log:
             self._process = subprocess.Popen(
                 [sys.executable, "-m", "kinectd", "run", "--config", str(self.config_path)],
@@ -159,6 +161,9 @@ class Pipeline:
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 start_new_session=True,  # pgid = its pid: the whole pipeline is one group
+                # Out of our session, a Ctrl-C or a SIGKILL of the bench would not reach it.
+                # Safe here: started before this process makes its zmq context (no threads).
+                preexec_fn=lambda: die_with_parent(bench_pid),  # noqa: PLW1509
             )
 
     def exited(self) -> int | None:
