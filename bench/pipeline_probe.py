@@ -30,6 +30,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -138,11 +139,15 @@ def raise_on_termination() -> None:
 
 
 class Pipeline:
-    """``kinectd run --config CONFIG`` in its own session and process group."""
+    """``kinectd run --config CONFIG`` (or another ``command``, e.g. ``("fusion",)``) in its
+    own session and process group."""
 
-    def __init__(self, config_path: Path, log_path: Path) -> None:
+    def __init__(
+        self, config_path: Path, log_path: Path, command: Sequence[str] = ("run",)
+    ) -> None:
         self.config_path = config_path
         self.log_path = log_path
+        self.command = tuple(command)
         self._process: subprocess.Popen[bytes] | None = None
         self.leftovers: list[int] = []  # pids of the group still alive after stop()
 
@@ -156,7 +161,7 @@ class Pipeline:
         bench_pid = os.getpid()
         with self.log_path.open("wb") as log:
             self._process = subprocess.Popen(
-                [sys.executable, "-m", "kinectd", "run", "--config", str(self.config_path)],
+                [sys.executable, "-m", "kinectd", *self.command, "--config", str(self.config_path)],
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
@@ -366,7 +371,9 @@ def wait_for_skeletons(probe: BusProbe, pipeline: Pipeline, timeout_s: float) ->
     while time.monotonic() < deadline:
         code = pipeline.exited()
         if code is not None:
-            raise RuntimeError(f"kinectd run exited with code {code}; see {pipeline.log_path}")
+            raise RuntimeError(
+                f"kinectd {pipeline.command[0]} exited with code {code}; see {pipeline.log_path}"
+            )
         got = probe.receive(timeout_s=0.2)
         if got is not None and got.skeleton is not None:
             return got
