@@ -9,8 +9,9 @@ real k0 capture unchanged except one, at --before-s, which it re-stamps --future
 (host and wall stamps; a clock step on the capture host looks the same). It subscribes to
 ``skeleton.unified`` and ``status.fusion`` and reports, per second, skeletons/s and
 ``healthy`` / ``reasons``, and for the windows of --after-s before and after the injection:
-the frame sets not fused (each gap between consecutive skeletons' newest capture stamps of
-k periods is k - 1 sets), the longest time without a skeleton, and the matcher's counters.
+the frame sets not fused (one is due per frame period of [service] frame_rate_hz; one made
+of the future-stamped frame does not count), the longest time without a skeleton, and the
+matcher's counters.
 
 Target (issue 15): the future frame costs at most one frame set: sets lost after the
 injection minus those lost in the same time before it <= 1 (on a busy machine the
@@ -125,17 +126,6 @@ def _from_the_future(r: Received) -> bool:
     return r.skeleton is not None and r.end_to_end_ms() < -FUTURE_MARGIN_MS
 
 
-def _sets_lost(skeletons: list[Received], period_ns: float) -> int:
-    """Frame periods without a skeleton between consecutive skeletons (by the newest stamp
-    they fused; skeletons made of a future-stamped frame left out, their stamps are wrong)."""
-    stamps = [
-        max(f.host_ts_ns for f in r.skeleton.fused)
-        for r in skeletons
-        if r.skeleton is not None and r.skeleton.fused and not _from_the_future(r)
-    ]
-    return sum(max(round((b - a) / period_ns) - 1, 0) for a, b in itertools.pairwise(stamps))
-
-
 def _longest_silence_s(skeletons: list[Received], start_ns: int, end_ns: int) -> float:
     times = [start_ns, *(r.received_ns for r in skeletons), end_ns]
     return max(b - a for a, b in itertools.pairwise(times)) / 1e9
@@ -143,9 +133,11 @@ def _longest_silence_s(skeletons: list[Received], start_ns: int, end_ns: int) ->
 
 def _window(trace: Trace, start_ns: int, end_ns: int, period_ns: float) -> dict[str, Any]:
     inside = [r for r in trace.skeletons if start_ns <= r.received_ns < end_ns]
+    usable = sum(1 for r in inside if not _from_the_future(r))
     return {
         "skeletons": len(inside),
-        "sets_lost": _sets_lost(inside, period_ns),
+        # One set per frame period is due; those made of the future-stamped frame don't count.
+        "sets_lost": max(round((end_ns - start_ns) / period_ns) - usable, 0),
         "future_stamped_skeletons": sum(1 for r in inside if _from_the_future(r)),
         "longest_silence_s": round(_longest_silence_s(inside, start_ns, end_ns), 3),
     }
