@@ -29,7 +29,8 @@ it gets SIGTERM, then the whole group SIGKILL, and the group is checked empty.
 
 Usage: python bench/soak.py --minutes 10 [--sensors 4] [--driver replay|sim]
        [--out bench-out/soak.json]
-Exit code 0 when every target passed, 1 when one failed, 2 when the pipeline did not run.
+Exit code 0 when every target passed, 1 when one failed, 2 when the pipeline did not run or
+the soak was interrupted (Ctrl-C, SIGTERM: the JSON then holds what was measured so far).
 """
 
 from __future__ import annotations
@@ -90,6 +91,7 @@ class Soak:
     status: dict[str, Any] | None = None  # the last status.fusion
     unhealthy_statuses: int = 0
     statuses: int = 0
+    interrupted: bool = False
 
     def sample_rss(self, pid: int, t_s: float) -> None:
         for role, member in process_tree(pid).items():
@@ -103,17 +105,28 @@ class Soak:
 
 
 def _measure(probe: BusProbe, pipeline: Pipeline, soak: Soak) -> float:
-    """Read the bus for the window; its actual length in seconds."""
+    """Read the bus for the window (or until Ctrl-C / SIGTERM: ``soak.interrupted``); the
+    time measured in seconds."""
     start = time.monotonic()
+    try:
+        _read(probe, pipeline, soak, start)
+    except (KeyboardInterrupt, BenchInterruptedError):
+        soak.interrupted = True
+    elapsed = min(time.monotonic() - start, soak.window_s)
+    soak.sample_rss(pipeline.pid, elapsed)  # the last sample: at the end of the window
+    return elapsed
+
+
+def _read(probe: BusProbe, pipeline: Pipeline, soak: Soak, start: float) -> None:
     end = start + soak.window_s
     next_sample = start
     while True:
         now = time.monotonic()
+        if now >= end:
+            return
         if now >= next_sample:
             soak.sample_rss(pipeline.pid, now - start)
             next_sample += soak.sample_s
-        if now >= end:
-            return now - start
         if pipeline.exited() is not None:
             raise RuntimeError(f"kinectd run exited during the soak; see {pipeline.log_path}")
         got = probe.receive(timeout_s=min(0.2, max(end - now, 0.0)))
@@ -198,7 +211,12 @@ def _print(report: dict[str, Any]) -> None:
     )
     for role, samples in report["rss_samples_mb"].items():
         growth = report["rss_growth_mb"][role]
-        shown = "n/a (restarted)" if growth is None else f"{growth:+.2f}"
+        if growth is not None:
+            shown = f"{growth:+.2f}"
+        elif role in report["restarted"]:
+            shown = "n/a (restarted)"
+        else:
+            shown = "n/a (few samples)"
         print(f"{role:<14} {samples[0][1]:>9.1f} {samples[-1][1]:>9.1f} {shown:>24}")
     print(
         f"status.fusion: {report['status_messages']} messages, "
@@ -223,7 +241,9 @@ def _soak(args: argparse.Namespace, folder: Path) -> dict[str, Any]:
         elapsed = _measure(probe, pipeline, soak)
     report = _report(soak, elapsed, cfg.service.frame_rate_hz, args)
     report["left_behind_pids"] = pipeline.leftovers
+    report["interrupted"] = soak.interrupted
     report["targets"]["no process left behind"] = not pipeline.leftovers
+    report["targets"]["ran the whole window"] = not soak.interrupted
     report["passed"] = all(report["targets"].values())
     report["log"] = str(log_path)
     return report
@@ -253,6 +273,8 @@ def main() -> int:
     args.out.write_text(json.dumps(report, indent=2) + "\n")
     _print(report)
     print(f"wrote {args.out} (pipeline log {report['log']})")
+    if report["interrupted"]:
+        return 2
     return 0 if report["passed"] else 1
 
 
