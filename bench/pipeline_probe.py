@@ -1,6 +1,6 @@
 """A live ``kinectd run`` pipeline under test, and what the reliability benches read from it.
 
-Shared by bench/soak.py and bench/overload.py:
+Shared by bench/soak.py, bench/overload.py and bench/faults.py:
 
 - :func:`rig_config`: a config.toml of N sensors on the default ring with every socket on a
   free loopback TCP port (other pipelines on this machine keep the default ports), either
@@ -9,7 +9,8 @@ Shared by bench/soak.py and bench/overload.py:
   (:attr:`RigDriver.SIM`: rendering 640x480 depth + RGB costs more than a frame period, so
   four of them on two cores publish a few frames per second, not 30);
 - :class:`Pipeline`: ``python -m kinectd run --config ...`` as a subprocess in its own
-  process group, stopped with SIGTERM and then, whatever happened, SIGKILL of the whole group,
+  process group (dying with the bench), stopped with SIGTERM and then, whatever happened,
+  SIGKILL of the whole group,
   checked empty afterwards (no process left behind);
 - :func:`process_tree` / :func:`rss_mb`: the pipeline's processes by role (supervisor,
   capture.k0, ..., fusion) from /proc and their resident memory;
