@@ -10,8 +10,7 @@ Shared by bench/soak.py, bench/overload.py and bench/faults.py:
   four of them on two cores publish a few frames per second, not 30);
 - :class:`Pipeline`: ``python -m kinectd run --config ...`` as a subprocess in its own
   process group (dying with the bench), stopped with SIGTERM and then, whatever happened,
-  SIGKILL of the whole group,
-  checked empty afterwards (no process left behind);
+  SIGKILL of the whole group, checked empty afterwards (no process left behind);
 - :func:`process_tree` / :func:`rss_mb`: the pipeline's processes by role (supervisor,
   capture.k0, ..., fusion) from /proc and their resident memory;
 - :class:`BusProbe`: one ZeroMQ SUB socket on the fusion worker's XPUB endpoint, subscribed
