@@ -525,17 +525,14 @@ def _ctl(args: argparse.Namespace) -> int:
 
 
 def _keys(args: argparse.Namespace) -> int:
-    import shutil
-
-    from kinectd.transport import generate_keys
+    from kinectd.transport import authorize_key, generate_keys
 
     folder: Path = args.folder
     authorized = folder / "authorized"
-    authorized.mkdir(parents=True, exist_ok=True)
     generate_keys(folder, "server")
     for name in ["client", *args.client]:
         public, _ = generate_keys(folder, name)
-        shutil.copy(public, authorized / public.name)
+        authorize_key(public, authorized)
     sys.stdout.write(
         f"{folder}: server.key(_secret), client keys {['client', *args.client]}; "
         f"their public keys in {authorized}\n"

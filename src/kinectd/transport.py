@@ -15,7 +15,9 @@ nothing: the handshake fails and no message is delivered.
 
 from __future__ import annotations
 
+import datetime
 import logging
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,11 +76,68 @@ def _load_certificate(path: Path) -> tuple[bytes, bytes | None]:
     return public, secret
 
 
+# A secret key is readable by its owner only; it is created with this mode (not chmod-ed
+# afterwards), so that it is never readable by others, not even for a moment.
+SECRET_KEY_MODE = 0o600
+PUBLIC_KEY_MODE = 0o644
+
+
 def generate_keys(folder: Path, name: str) -> tuple[Path, Path]:
-    """Write ``name.key`` (public) and ``name.key_secret`` in ``folder``; their paths."""
+    """Write ``name.key`` (public, 0644) and ``name.key_secret`` (0600) in ``folder``; their
+    paths. Existing files of that name are replaced (atomically: a reader sees the old key
+    or the new one, never half a file).
+
+    zmq.auth.create_certificates writes with the umask's mode (0644: world-readable secret
+    keys), so the certificates are written here, in its format (zmq.auth.load_certificate
+    reads them).
+    """
     folder.mkdir(parents=True, exist_ok=True)
-    public, secret = zmq.auth.create_certificates(str(folder), name)
-    return Path(public), Path(secret)
+    public, secret = zmq.curve_keypair()
+    stamp = datetime.datetime.now().isoformat(timespec="seconds")
+    public_path, secret_path = folder / f"{name}.key", folder / f"{name}.key_secret"
+    _write_certificate(public_path, _certificate(stamp, "Public", public, None), PUBLIC_KEY_MODE)
+    _write_certificate(
+        secret_path, _certificate(stamp, "**Secret**", public, secret), SECRET_KEY_MODE
+    )
+    return public_path, secret_path
+
+
+def authorize_key(public: Path, folder: Path) -> Path:
+    """Copy the public certificate ``public`` into the authorised-keys ``folder`` (0644)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    copy = folder / public.name
+    _write_certificate(copy, public.read_text(encoding="ascii"), PUBLIC_KEY_MODE)
+    return copy
+
+
+def _certificate(stamp: str, kind: str, public: bytes, secret: bytes | None) -> str:
+    lines = [
+        f"#   ****  Generated on {stamp} by kinectd  ****",
+        f"#   ZeroMQ CURVE {kind} Certificate",
+        "",
+        "metadata",
+        "curve",
+        f'    public-key = "{public.decode("ascii")}"',
+    ]
+    if secret is not None:
+        lines.append(f'    secret-key = "{secret.decode("ascii")}"')
+    return "\n".join(lines) + "\n"
+
+
+def _write_certificate(path: Path, text: str, mode: int) -> None:
+    """``text`` into ``path``: a new file opened with ``mode`` (O_EXCL, no symlink
+    followed) beside it, then renamed over ``path``."""
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, mode)
+    try:
+        with os.fdopen(fd, "w", encoding="ascii") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 class Transport:
