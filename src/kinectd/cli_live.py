@@ -8,6 +8,7 @@ codes live here; everything they run is in :mod:`kinectd.services`.
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import os
 import signal
@@ -194,6 +195,32 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
+Command = Callable[[argparse.Namespace], int]
+
+
+def _exits_on_bind_error(
+    label: Callable[[argparse.Namespace], str],
+) -> Callable[[Command], Command]:
+    """A server command whose endpoint cannot be bound ends with one line naming it and
+    EXIT_CANNOT_BIND (so that ``kinectd run`` gives up on it) instead of a traceback."""
+
+    def wrap(command: Command) -> Command:
+        @functools.wraps(command)
+        def run(args: argparse.Namespace) -> int:
+            from kinectd.services.supervisor import EXIT_CANNOT_BIND
+            from kinectd.transport import BindError
+
+            try:
+                return command(args)
+            except BindError as exc:
+                log.error("%s: %s", label(args), exc)
+                return EXIT_CANNOT_BIND
+
+        return run
+
+    return wrap
+
+
 def _run(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.services.run import RunOptions, missing_extras, pipeline_children
@@ -226,15 +253,17 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     children = pipeline_children(cfg, options, os.getpid())
     stop = _stop_on_signals()
-    Supervisor(children, SystemClock()).run(should_stop=stop.is_set)
-    return 0
+    supervisor = Supervisor(children, SystemClock())
+    supervisor.run(should_stop=stop.is_set)
+    return 1 if supervisor.failed() else 0
 
 
+@_exits_on_bind_error(lambda args: f"capture {args.sensor}")
 def _capture(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import SensorDriver, capture_endpoint
     from kinectd.drivers.base import DriverError
-    from kinectd.services.capture import CaptureParams, CaptureService
+    from kinectd.services.capture import CAPTURE_HWM, CaptureParams, CaptureService
     from kinectd.services.drivers import driver_factory, frame_geometry, skeleton_tracker
     from kinectd.systemd import Notifier, watchdog_interval_s
 
@@ -273,7 +302,7 @@ def _capture(args: argparse.Namespace) -> int:
         return 2
     transport = _transport(cfg, args.config)
     try:
-        publisher = transport.publisher(endpoint)
+        publisher = transport.publisher(endpoint, hwm=CAPTURE_HWM)
         _log_to_bus(publisher, f"capture.{sensor.name}")
         log.info("%s: publishing frame.%s on %s", sensor.driver.value, sensor.name, endpoint)
         params = CaptureParams(
@@ -343,6 +372,7 @@ def _record(args: argparse.Namespace) -> int:
     return 0
 
 
+@_exits_on_bind_error(lambda args: "fusion")
 def _fusion(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import capture_endpoint
@@ -387,8 +417,8 @@ def _fusion(args: argparse.Namespace) -> int:
         endpoints = [capture_endpoint(cfg.sensors, i) for i in range(len(names))]
         inbox = transport.subscriber(endpoints, topics=["frame."])
         outbox = transport.xpublisher(svc.skeleton_endpoint, hwm=svc.subscriber_hwm)
-        _log_to_bus(outbox, "fusion")
         control = transport.replier(svc.control_endpoint)
+        _log_to_bus(outbox, "fusion")
         log.info(
             "fusion: %d sensors -> skeleton.unified on %s, control on %s",
             len(names),

@@ -26,6 +26,7 @@ from typing import Any, Final, TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.endpoints import BindAddress, EndpointError, bind_address, clash
 from kinectd.fusion.params import FusionParams
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.camera import (
@@ -599,6 +600,65 @@ class Config:
                     sensor.name,
                 )
             first[sensor.name] = i
+        check_bound_endpoints(self)
+
+
+def bound_endpoints(cfg: Config) -> list[tuple[str, str]]:
+    """(dotted key, endpoint) of every socket the pipeline binds: each capture's PUB, the
+    fusion worker's XPUB and REP. A sensor's "" endpoint is given as its default."""
+    out = [
+        (f"sensors[{i}].endpoint", capture_endpoint(cfg.sensors, i))
+        for i in range(len(cfg.sensors))
+    ]
+    out += [
+        ("service.skeleton_endpoint", cfg.service.skeleton_endpoint),
+        ("service.control_endpoint", cfg.service.control_endpoint),
+    ]
+    return out
+
+
+def check_bound_endpoints(cfg: Config) -> None:
+    """ParamError naming both keys when two bound sockets would clash on one host (the same
+    port on overlapping interfaces, the same ipc path: kinectd.endpoints), or when a bound
+    endpoint does not parse."""
+    seen: list[tuple[str, str, BindAddress]] = []
+    for key, endpoint in bound_endpoints(cfg):
+        try:
+            address = bind_address(endpoint)
+        except EndpointError as err:
+            raise ParamError(key, f"a ZeroMQ endpoint to bind ({err})", endpoint) from None
+        for other_key, other_endpoint, other in seen:
+            if clash(address, other):
+                raise ParamError(
+                    key,
+                    "an endpoint of its own ("
+                    + _clash_words(cfg, key, endpoint, other_key, other_endpoint)
+                    + ")",
+                    _configured(cfg, key, endpoint),
+                )
+        seen.append((key, endpoint, address))
+
+
+def _clash_words(cfg: Config, key: str, endpoint: str, other_key: str, other: str) -> str:
+    keys = f"{_key_words(cfg, key, endpoint)} and {_key_words(cfg, other_key, other)}"
+    if endpoint == other:
+        return f"{keys} both bind {endpoint}"
+    return f"{keys} both bind {endpoint} and {other}: the same port on overlapping interfaces"
+
+
+def _key_words(cfg: Config, key: str, endpoint: str) -> str:
+    """``sensors[1].endpoint (k1)``, ``sensors[2].endpoint (k2, default tcp://...)``."""
+    if not key.startswith("sensors["):
+        return key
+    sensor = cfg.sensors[int(key[len("sensors[") : key.index("]")])]
+    default = "" if sensor.endpoint else f", default {endpoint}"
+    return f"{key} ({sensor.name}{default})"
+
+
+def _configured(cfg: Config, key: str, endpoint: str) -> str:
+    if key.startswith("sensors["):
+        return cfg.sensors[int(key[len("sensors[") : key.index("]")])].endpoint
+    return endpoint
 
 
 # --------------------------------------------------------------------------------------

@@ -36,6 +36,20 @@ DEFAULT_HWM = 100  # ~3 s of frames at 30 fps
 PUBLISHER_LINGER_MS = 500
 
 
+class TransportError(RuntimeError):
+    """A socket operation failed (e.g. sending on a closed socket)."""
+
+
+class BindError(TransportError):
+    """A server socket could not bind its endpoint (in use by another program, an address
+    this host does not have, no permission); names the endpoint."""
+
+    def __init__(self, endpoint: str, reason: str) -> None:
+        self.endpoint = endpoint
+        self.reason = reason
+        super().__init__(f"cannot bind {endpoint}: {reason}")
+
+
 class CurveKeyError(ValueError):
     """A CURVE key file is missing or malformed (names the file)."""
 
@@ -174,7 +188,7 @@ class Transport:
         sock = self._socket(zmq.PUB, server=True)
         sock.setsockopt(zmq.SNDHWM, hwm)
         sock.setsockopt(zmq.LINGER, PUBLISHER_LINGER_MS)
-        sock.bind(endpoint)
+        _bind(sock, endpoint)
         return Publisher(sock)
 
     def xpublisher(self, endpoint: str, hwm: int) -> XPublisher:
@@ -184,7 +198,7 @@ class Transport:
         sock.setsockopt(zmq.XPUB_VERBOSER, 1)
         sock.setsockopt(zmq.SNDHWM, hwm)
         sock.setsockopt(zmq.LINGER, PUBLISHER_LINGER_MS)
-        sock.bind(endpoint)
+        _bind(sock, endpoint)
         return XPublisher(sock)
 
     def subscriber(
@@ -202,7 +216,7 @@ class Transport:
     def replier(self, endpoint: str) -> Replier:
         sock = self._socket(zmq.REP, server=True)
         sock.setsockopt(zmq.LINGER, 0)
-        sock.bind(endpoint)
+        _bind(sock, endpoint)
         return Replier(sock)
 
     def requester(self, endpoint: str) -> Requester:
@@ -224,6 +238,15 @@ class Transport:
         self._context.term()
 
 
+def _bind(sock: zmq.Socket[bytes], endpoint: str) -> None:
+    try:
+        sock.bind(endpoint)
+    except zmq.ZMQError as exc:
+        sock.close(linger=0)
+        reason = zmq.strerror(exc.errno) if exc.errno is not None else str(exc)
+        raise BindError(endpoint, reason) from exc
+
+
 class _Endpoint:
     def __init__(self, socket: zmq.Socket[bytes]) -> None:
         self._socket = socket
@@ -236,10 +259,6 @@ class _Endpoint:
 
     def readable(self, timeout_s: float) -> bool:
         return bool(self._socket.poll(round(timeout_s * 1000)))
-
-
-class TransportError(RuntimeError):
-    """A socket operation failed (e.g. sending on a closed socket)."""
 
 
 class Publisher(_Endpoint):

@@ -51,6 +51,15 @@ from kinectd.transport import Publisher
 
 log = logging.getLogger(__name__)
 
+# The capture PUB socket's high-water mark, in messages per subscriber. A subscriber that
+# stalls pins this many messages in the capture process (a 640 x 480 depth + RGB frame is
+# ~1.5 MB: ~6 MB here, ~150 MB at ZeroMQ's usual 100) and then loses frames. The fusion
+# worker wants only the newest frames, and a subscriber that keeps reading (kinectd record)
+# buffers on its own side (its RCVHWM), so a short queue here loses nothing it would keep.
+# ZMQ_CONFLATE (keep only the newest message) would be ideal but does not work with
+# multipart messages, which every kinectd message is.
+CAPTURE_HWM = 4
+
 
 @dataclass(frozen=True)
 class CaptureParams:

@@ -14,6 +14,13 @@ costs a start every ``backoff_max_s`` rather than a busy crash loop. A child tha
 ``stable_after_s`` before failing counts as healthy again: its backoff restarts from
 ``backoff_initial_s``.
 
+A child that exits with :data:`EXIT_CANNOT_BIND` could not bind its endpoint (another
+program holds the port, the address is not this host's): restarting it cannot help unless
+that program goes away, so after ``bind_attempts`` such exits in a row (with the usual
+backoff between them: an old instance may still be releasing the port) the supervisor gives
+up on it: the child is ``failed``, logged at ERROR, and never started again; its siblings
+run on. :meth:`Supervisor.run` returns once every child has finished or failed.
+
 Stop sequence: once ``should_stop()`` is true, every running child gets SIGTERM; the children
 have ``stop_timeout_s`` in total to exit, then the rest get SIGKILL, and every child is reaped
 (no zombies). Children share the supervisor's process group (``start_new_session=False``) so
@@ -47,6 +54,10 @@ log = logging.getLogger(__name__)
 # <linux/prctl.h>: deliver a signal to this process when its parent thread exits.
 _PR_SET_PDEATHSIG = 1
 
+# The exit status of a kinectd process that could not bind its endpoint (the CLI returns it;
+# 2 is a configuration error, 1 any other).
+EXIT_CANNOT_BIND = 3
+
 
 class Process(Protocol):
     """What the supervisor uses of a child process (a subset of :class:`subprocess.Popen`)."""
@@ -79,6 +90,8 @@ class SupervisorParams:
     # SIGTERM, then SIGKILL for the children still running this long after.
     stop_timeout_s: float = 5.0
     poll_interval_s: float = 0.1
+    # Give up on a child after this many EXIT_CANNOT_BIND exits in a row.
+    bind_attempts: int = 5
 
     def __post_init__(self) -> None:
         # Zero delays would turn the watch loop into a busy loop.
@@ -88,12 +101,15 @@ class SupervisorParams:
             raise ValueError("backoff_max_s must be at least backoff_initial_s")
         if self.stop_timeout_s < 0.0 or self.stable_after_s < 0.0:
             raise ValueError("stop_timeout_s and stable_after_s must not be negative")
+        if self.bind_attempts < 1:
+            raise ValueError("bind_attempts must be at least 1")
 
 
 class ChildState(Enum):
     RUNNING = "running"
     BACKOFF = "backoff"  # failed (or not started yet), waiting to be started
     STOPPED = "stopped"  # finished with code 0, or stopped by the supervisor
+    FAILED = "failed"  # given up on: could not bind its endpoint bind_attempts times
 
 
 @dataclass
@@ -104,6 +120,9 @@ class ChildStatus:
     starts: int  # successful spawns so far
     last_exit: str  # "" before the first exit, else e.g. "exit code 1", "killed by SIGABRT"
     next_start_ns: int | None  # monotonic time of the next start while in BACKOFF
+
+
+_ENDED = frozenset({ChildState.STOPPED, ChildState.FAILED})
 
 
 def popen_spawn(spec: ChildSpec) -> Process:
@@ -137,6 +156,7 @@ class _Child:
     backoff_s: float  # the delay before the next restart after a failure
     process: Process | None = None
     started_ns: int = 0
+    bind_failures: int = 0  # EXIT_CANNOT_BIND exits in a row
 
 
 class Supervisor:
@@ -168,6 +188,10 @@ class Supervisor:
         """A snapshot of every child, in the order of the specs (copies: safe to keep)."""
         return [dataclasses.replace(child.status) for child in self._children]
 
+    def failed(self) -> list[str]:
+        """The children given up on (state ``failed``)."""
+        return [c.spec.name for c in self._children if c.status.state is ChildState.FAILED]
+
     def run(self, should_stop: Callable[[], bool]) -> None:
         """Start every child and keep them running until ``should_stop()`` or all finished.
 
@@ -181,8 +205,12 @@ class Supervisor:
             while not should_stop():
                 self._start_due()
                 self._reap_exited()
-                if all(c.status.state is ChildState.STOPPED for c in self._children):
-                    log.info("every child has finished")
+                if all(c.status.state in _ENDED for c in self._children):
+                    failed = self.failed()
+                    if failed:
+                        log.error("every child has finished or failed (failed: %s)", failed)
+                    else:
+                        log.info("every child has finished")
                     return
                 self._clock.sleep(self._idle_s())
         finally:
@@ -233,7 +261,23 @@ class Supervisor:
             log.info("%s: finished (%s); not restarting", child.spec.name, reason)
             self._mark_stopped(child, reason)
             return
-        self._failed(child, reason, now_ns)
+        if returncode != EXIT_CANNOT_BIND:
+            child.bind_failures = 0
+            self._failed(child, reason, now_ns)
+            return
+        child.bind_failures += 1
+        reason = f"cannot bind its endpoint ({reason})"
+        if child.bind_failures < self._params.bind_attempts:
+            self._failed(child, reason, now_ns)
+            return
+        self._mark_stopped(child, reason)
+        child.status.state = ChildState.FAILED
+        log.error(
+            "%s: %s %d times in a row; giving up on it (the log above names the endpoint)",
+            child.spec.name,
+            reason,
+            child.bind_failures,
+        )
 
     def _failed(self, child: _Child, reason: str, now_ns: int) -> None:
         uptime_s = (now_ns - child.started_ns) / 1e9
@@ -271,7 +315,7 @@ class Supervisor:
     def _stop_all(self) -> None:
         """SIGTERM every running child, SIGKILL whoever is left after the timeout, reap all."""
         for child in self._children:
-            if child.process is None:
+            if child.process is None and child.status.state is not ChildState.FAILED:
                 self._mark_stopped(child, None)  # in backoff: just cancel the restart
         running = self._running()
         if not running:
