@@ -58,6 +58,7 @@ FUZZ = settings(
 # ---------------------------------------------------------------- valid messages of every type
 
 J = 5  # joints: few, so that the messages stay small
+FRAME_J = 20  # a frame's joints are its topology's (kinect_v1): decoding checks the count
 
 
 def _calibration() -> SensorCalibration:
@@ -78,8 +79,8 @@ def _frame(with_images: bool) -> FrameMessage:
         device_ts_us=4_294_967_000,
         host_ts_ns=1_234_567_890,
         wall_ts_ns=1_767_225_600_000_000_000,
-        joints_m=rng.normal(size=(J, 3)).astype(np.float32),
-        states=np.full(J, TrackingState.TRACKED, dtype=np.uint8),
+        joints_m=rng.normal(size=(FRAME_J, 3)).astype(np.float32),
+        states=np.full(FRAME_J, TrackingState.TRACKED, dtype=np.uint8),
         calibration=_calibration(),
         depth_mm=rng.integers(0, 4000, (6, 8)).astype(np.uint16) if with_images else None,
         rgb=rng.integers(0, 255, (6, 8, 3)).astype(np.uint8) if with_images else None,

@@ -37,6 +37,7 @@ from kinectd.geometry.camera import (
     kinect_v1_rgb_from_depth,
     look_at,
 )
+from kinectd.protocol.sanity import MAX_SENSOR_DISTANCE_M, pose_problem
 from kinectd.skeleton.topologies import TOPOLOGIES
 from kinectd.validation import ParamError, check_range
 
@@ -457,11 +458,13 @@ def _rigid_matrix(rows: Matrix4, key: str) -> FloatArray:
         matrix = np.array(rows, dtype=np.float64)
     except ValueError:
         matrix = np.full((0,), np.nan)  # ragged rows: not a 4 x 4 matrix
-    if not is_rigid(matrix, tol=RIGID_TOL):
+    # The fusion worker drops frames whose pose is not rigid or farther than this from the
+    # origin (kinectd.protocol.sanity): a config it would refuse is refused here already.
+    if not is_rigid(matrix, tol=RIGID_TOL) or pose_problem(matrix, key) is not None:
         raise ParamError(
             key,
             "a 4 x 4 proper rigid transform (orthonormal rotation with det +1, "
-            "last row [0, 0, 0, 1])",
+            f"last row [0, 0, 0, 1], translation at most {MAX_SENSOR_DISTANCE_M:g} m)",
             rows,
         )
     return matrix

@@ -30,6 +30,7 @@ from kinectd.fusion.types import (
 )
 from kinectd.geometry.camera import Intrinsics
 from kinectd.protocol.codec import Envelope, Part, ProtocolError, decode, encode, short_repr
+from kinectd.skeleton.topologies import TOPOLOGIES
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -261,6 +262,7 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
         raise ProtocolError(f"{env.topic}: header sensor {env.header['sensor']!r} != topic")
     joints = _array(env, "joints_m", (None, 3), "<f4")
     states = _array(env, "states", (joints.shape[0],), "|u1")
+    topology = _topology(env, joints.shape[0])
     cal = _calibration(env)
     depth_k, rgb_k = cal.depth, cal.rgb
     depth = _optional_array(env, "depth_mm", (depth_k.height_px, depth_k.width_px), "<u2")
@@ -280,10 +282,26 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
         depth_mm=depth,
         rgb=rgb,
         player_index=player,
-        topology=_get(env, "topology", str),
+        topology=topology,
         # 1.0 and 1.1 writers had only the drivers' skeletons.
         skeleton_source=_get(env, "skeleton_source", str, optional=True) or SKELETON_DRIVER,
     )
+
+
+def _topology(env: Envelope, joint_count: int) -> str:
+    """The header's topology: a known one, whose joint count the joints have."""
+    name: str = _get(env, "topology", str)
+    topology = TOPOLOGIES.get(name)
+    if topology is None:
+        raise ProtocolError(
+            f"{env.topic}: header 'topology' = {short_repr(name)}, expected one of "
+            + ", ".join(sorted(TOPOLOGIES))
+        )
+    if joint_count != topology.num_joints:
+        raise ProtocolError(
+            f"{env.topic}: {joint_count} joints, but topology {name!r} has {topology.num_joints}"
+        )
+    return name
 
 
 def decode_frame(parts: Sequence[Part]) -> FrameMessage:

@@ -33,12 +33,15 @@ from kinectd.fusion.types import SkeletonFlag, UnifiedSkeleton
 from kinectd.protocol.codec import ProtocolError, decode, encode
 from kinectd.protocol.messages import (
     FRAME_PREFIX,
+    TOPOLOGY_KINECT_V1,
     FrameMessage,
     FusedFrame,
     SkeletonMessage,
     encode_skeleton,
     frame_from_envelope,
 )
+from kinectd.protocol.sanity import joints_problem, pose_problem
+from kinectd.protocol.sources import SECOND_PUBLISHER_WARNING, SourceTracker
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
@@ -156,6 +159,7 @@ class FusionService:
         self._latency = LatencyWindow()
         self._fuse_cost = LatencyWindow()  # how long Fuser.step took
         self.bad_messages: Counter[str] = Counter()
+        self._sources = SourceTracker()  # a second publisher of one sensor's frames
         self.skeleton_counts: Counter[str] = Counter()
         self.sets_fused = 0
         # Active topic subscriptions (a subscriber to two prefixes counts twice).
@@ -220,6 +224,10 @@ class FusionService:
             self.bad_messages[problem] += 1
             return
         now_ns = self._clock.monotonic_ns()
+        if self._sources.observe(frame.sensor, frame.seq, now_ns) and (
+            self._sources.switches(frame.sensor) == 1
+        ):
+            log.warning(SECOND_PUBLISHER_WARNING, frame.sensor)
         self._sensors[frame.sensor].add(frame, now_ns)
         stamp_ns = self._stamp_ns(frame, now_ns)
         for frame_set in self._matcher.push(
@@ -340,6 +348,7 @@ class FusionService:
             },
             "sensors": {name: self._sensor_status(name, now_ns) for name in self._sensors},
             "bad_messages": dict(self.bad_messages),
+            "second_publishers": {n: self._sources.switches(n) for n in self._sensors},
             # Of the sets fused: held (not a fit to their measurements), predicted, fitted
             # without a facing sensor, new tracks, failed fits (docs/protocol.md, flags).
             "skeletons": {k: self.skeleton_counts[k] for k in ("held", *_COUNTED_FLAGS)},
@@ -455,13 +464,21 @@ _HELP = "commands: status, reset_bones, weights A B G, record start [PATH], reco
 
 
 def unusable(frame: FrameMessage) -> str | None:
-    """Why the fusion cannot use a well-formed frame (None if it can)."""
+    """Why the fusion cannot use a well-formed frame (None if it can): another topology than
+    the fusion's, tracking states out of range, a pose that is no rigid transform of a
+    sensor in the rig, joints farther than any depth camera sees (kinectd.protocol.sanity).
+    The reasons are fixed strings: status.fusion counts frames by them."""
     j = KINECT_V1.num_joints
-    if frame.joints_m.shape != (j, 3):
-        return f"skeleton of {frame.joints_m.shape[0]} joints, expected {j} (kinect_v1)"
+    if frame.topology != TOPOLOGY_KINECT_V1 or frame.joints_m.shape != (j, 3):
+        return f"topology {frame.topology} ({frame.joints_m.shape[0]} joints), expected kinect_v1"
     if frame.states.size and int(frame.states.max()) > int(TrackingState.TRACKED):
         return "tracking state above 2"
-    return None
+    calibration = frame.calibration
+    return (
+        pose_problem(calibration.world_from_sensor, "world_from_sensor")
+        or pose_problem(calibration.rgb_from_depth, "rgb_from_depth")
+        or joints_problem(frame.joints_m)
+    )
 
 
 def _error(message: str) -> dict[str, Any]:
