@@ -26,6 +26,7 @@ import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
+from kinectd.endpoints import EndpointError, reachable_from_other_hosts
 from kinectd.protocol.codec import Part
 
 log = logging.getLogger(__name__)
@@ -34,6 +35,15 @@ DEFAULT_HWM = 100  # ~3 s of frames at 30 fps
 # On close a publisher gets this long to hand its queued messages over (the last frames of a
 # stream that ended), without hanging on a subscriber that went away.
 PUBLISHER_LINGER_MS = 500
+PLAIN_TEXT_BIND_WARNING = (
+    "%s: bound without CURVE on an interface other hosts can reach: anyone there may "
+    "subscribe, and anyone who can bind a capture endpoint may feed the fusion worker frames "
+    "under a sensor's name; set [security] curve = true (kinectd keys) or bind 127.0.0.1"
+)
+PLAIN_TEXT_CONNECT_WARNING = (
+    "%s: subscribed without CURVE to another host: its messages are neither encrypted nor "
+    "authenticated (anyone on the path may forge them); set [security] curve = true"
+)
 
 
 class TransportError(RuntimeError):
@@ -184,11 +194,16 @@ class Transport:
         self._sockets.append(sock)
         return sock
 
+    def _bind(self, sock: zmq.Socket[bytes], endpoint: str) -> None:
+        _bind(sock, endpoint)
+        if self._curve is None and _exposed(endpoint):
+            log.warning(PLAIN_TEXT_BIND_WARNING, endpoint)
+
     def publisher(self, endpoint: str, hwm: int = DEFAULT_HWM) -> Publisher:
         sock = self._socket(zmq.PUB, server=True)
         sock.setsockopt(zmq.SNDHWM, hwm)
         sock.setsockopt(zmq.LINGER, PUBLISHER_LINGER_MS)
-        _bind(sock, endpoint)
+        self._bind(sock, endpoint)
         return Publisher(sock)
 
     def xpublisher(self, endpoint: str, hwm: int) -> XPublisher:
@@ -198,7 +213,7 @@ class Transport:
         sock.setsockopt(zmq.XPUB_VERBOSER, 1)
         sock.setsockopt(zmq.SNDHWM, hwm)
         sock.setsockopt(zmq.LINGER, PUBLISHER_LINGER_MS)
-        _bind(sock, endpoint)
+        self._bind(sock, endpoint)
         return XPublisher(sock)
 
     def subscriber(
@@ -211,12 +226,14 @@ class Transport:
             sock.setsockopt(zmq.SUBSCRIBE, topic.encode("ascii"))
         for endpoint in endpoints:
             sock.connect(endpoint)
+            if self._curve is None and _exposed(endpoint):
+                log.warning(PLAIN_TEXT_CONNECT_WARNING, endpoint)
         return Subscriber(sock)
 
     def replier(self, endpoint: str) -> Replier:
         sock = self._socket(zmq.REP, server=True)
         sock.setsockopt(zmq.LINGER, 0)
-        _bind(sock, endpoint)
+        self._bind(sock, endpoint)
         return Replier(sock)
 
     def requester(self, endpoint: str) -> Requester:
@@ -236,6 +253,13 @@ class Transport:
             self._auth.stop()
             self._auth = None
         self._context.term()
+
+
+def _exposed(endpoint: str) -> bool:
+    try:
+        return reachable_from_other_hosts(endpoint)
+    except EndpointError:  # bound or connected by libzmq all the same: not ours to judge
+        return False
 
 
 def _bind(sock: zmq.Socket[bytes], endpoint: str) -> None:
