@@ -263,7 +263,7 @@ def _capture(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import SensorDriver, capture_endpoint
     from kinectd.drivers.base import DriverError
-    from kinectd.services.capture import CAPTURE_HWM, CaptureParams, CaptureService
+    from kinectd.services.capture import CaptureParams, CaptureService, capture_publisher
     from kinectd.services.drivers import driver_factory, frame_geometry, skeleton_tracker
     from kinectd.systemd import Notifier, watchdog_interval_s
 
@@ -302,7 +302,7 @@ def _capture(args: argparse.Namespace) -> int:
         return 2
     transport = _transport(cfg, args.config)
     try:
-        publisher = transport.publisher(endpoint, hwm=CAPTURE_HWM)
+        publisher = capture_publisher(transport, endpoint)
         _log_to_bus(publisher, f"capture.{sensor.name}")
         log.info("%s: publishing frame.%s on %s", sensor.driver.value, sensor.name, endpoint)
         params = CaptureParams(

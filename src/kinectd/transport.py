@@ -217,10 +217,18 @@ class Transport:
         return XPublisher(sock)
 
     def subscriber(
-        self, endpoints: Sequence[str], topics: Sequence[str] = ("",), hwm: int = DEFAULT_HWM
+        self,
+        endpoints: Sequence[str],
+        topics: Sequence[str] = ("",),
+        hwm: int = DEFAULT_HWM,
+        *,
+        kernel_buffer_bytes: int | None = None,
     ) -> Subscriber:
+        """``kernel_buffer_bytes``: the OS receive buffer (SO_RCVBUF; None: the system's)."""
         sock = self._socket(zmq.SUB, server=False)
         sock.setsockopt(zmq.RCVHWM, hwm)
+        if kernel_buffer_bytes is not None:
+            sock.setsockopt(zmq.RCVBUF, kernel_buffer_bytes)
         sock.setsockopt(zmq.LINGER, 0)
         for topic in topics:
             sock.setsockopt(zmq.SUBSCRIBE, topic.encode("ascii"))

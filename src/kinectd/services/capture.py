@@ -47,7 +47,7 @@ from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.offsets import ClockOffsetEstimator
 from kinectd.systemd import Notifier
 from kinectd.tracking.tracker import RgbdSkeleton
-from kinectd.transport import Publisher
+from kinectd.transport import Publisher, Transport
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +59,11 @@ log = logging.getLogger(__name__)
 # ZMQ_CONFLATE (keep only the newest message) would be ideal but does not work with
 # multipart messages, which every kinectd message is.
 CAPTURE_HWM = 4
+
+
+def capture_publisher(transport: Transport, endpoint: str) -> Publisher:
+    """The capture process's PUB socket on ``endpoint`` (high-water mark CAPTURE_HWM)."""
+    return transport.publisher(endpoint, hwm=CAPTURE_HWM)
 
 
 @dataclass(frozen=True)
