@@ -7,7 +7,6 @@ bench/stalled_subscriber.py measures the RSS of a real ``kinectd capture`` proce
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from kinectd.drivers.base import Capabilities, DriverFrame
 from kinectd.protocol.codec import decode
 from kinectd.services.capture import CAPTURE_HWM, CaptureService, capture_publisher
 from kinectd.sim.rig import ring_rig
-from kinectd.transport import Subscriber, Transport
+from kinectd.transport import Transport
 
 CAL = ring_rig(1)[0]
 FRAMES = 150  # x 1.5 MB: 225 MB if nothing were dropped
@@ -77,7 +76,7 @@ def test_a_stalled_subscriber_pins_at_most_capture_hwm_frames(tmp_path: Path) ->
         while stalled.recv(timeout_s=0.2) is not None:  # the probes queued meanwhile
             pass
         service = CaptureService(
-            "k0", dataclasses.replace(CAL), lambda: _Burst(FRAMES), publisher, ManualClock()
+            "k0", CAL, lambda: _Burst(FRAMES), publisher, ManualClock()
         )
         rss_before = _rss_bytes()
         service.run(should_stop=lambda: False)  # returns when the burst is out
