@@ -5,6 +5,7 @@ CURVE where other hosts can reach it is warned about at start-up."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import shutil
 import subprocess
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from fusion_rig import make_rig, simulated_sets
+from fusion_rig import Rig, make_rig, simulated_sets
 from kinectd.protocol.messages import FrameMessage, encode_frame
 from kinectd.protocol.sources import MAX_SEQ_GAP, SourceTracker
 from kinectd.transport import Transport
@@ -62,6 +63,14 @@ def test_interleaved_or_repeated_seq_streams_are_two_publishers() -> None:
     ]
 
 
+def _k0_frames_above(rig: Rig, count: int) -> bool:
+    return int(rig.service.status()["sensors"]["k0"]["frames"]) > count
+
+
+def _fused_above(rig: Rig, count: int) -> bool:
+    return rig.service.sets_fused > count
+
+
 def test_a_second_publisher_of_k0_is_warned_about_once_and_counted(
     frame_sets: list[list[FrameMessage]],
     transport: Transport,
@@ -81,11 +90,12 @@ def test_a_second_publisher_of_k0_is_warned_about_once_and_counted(
             fake = dataclasses.replace(frames[0], seq=k - 4, host_ts_ns=frames[0].host_ts_ns + MS)
             spoofer.send(encode_frame(fake))
             # Its frame arrives first, so that the two streams interleave for certain.
-            rig.serve_until(lambda k=k: rig.service.status()["sensors"]["k0"]["frames"] > k + k - 4)
+            seen = k + (k - 4)  # k0 frames so far: the genuine k, the spoofer's k - 4
+            rig.serve_until(functools.partial(_k0_frames_above, rig, seen))
         for f in frames:
             genuine.send(encode_frame(dataclasses.replace(f, seq=500 + k)))
         rig.clock.advance(0.06)
-        rig.serve_until(lambda before=before: rig.service.sets_fused > before)
+        rig.serve_until(functools.partial(_fused_above, rig, before))
     status = rig.service.status()
     assert status["sensors"]["k0"]["frames"] == n + (n - 4)
     counted = status["second_publishers"]

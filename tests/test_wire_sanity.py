@@ -5,6 +5,7 @@ reason, and no skeleton.unified is made of them."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 
 import msgpack
@@ -35,13 +36,15 @@ def _scaled(m: np.ndarray, factor: float) -> np.ndarray:
 
 
 def _mirrored(m: np.ndarray) -> np.ndarray:
-    return m @ np.diag([-1.0, 1.0, 1.0, 1.0])
+    out: np.ndarray = m @ np.diag([-1.0, 1.0, 1.0, 1.0])
+    return out
 
 
 def _sheared(m: np.ndarray) -> np.ndarray:
     shear = np.eye(4)
     shear[0, 1] = 0.2
-    return m @ shear
+    out: np.ndarray = m @ shear
+    return out
 
 
 def _entry(m: np.ndarray, row: int, col: int, value: float) -> np.ndarray:
@@ -65,8 +68,9 @@ def _topology(frame: FrameMessage, name: str, joints: int) -> list[bytes]:
     )
 
 
+Spoil = Callable[[FrameMessage], list[bytes]]
 # (case, how to spoil k0's frame, the reason it is counted under)
-CASES = [
+CASES: list[tuple[str, Spoil, str]] = [
     ("scale 2", lambda f: encode_frame(_posed(f, _scaled(f.calibration.world_from_sensor, 2))),
      "world_from_sensor not a rotation (scaled or sheared)"),
     ("rotation entry 1e10",
