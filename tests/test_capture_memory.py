@@ -75,9 +75,7 @@ def test_a_stalled_subscriber_pins_at_most_capture_hwm_frames(tmp_path: Path) ->
             publisher.send([b"probe.x", b"{}"])
         while stalled.recv(timeout_s=0.2) is not None:  # the probes queued meanwhile
             pass
-        service = CaptureService(
-            "k0", CAL, lambda: _Burst(FRAMES), publisher, ManualClock()
-        )
+        service = CaptureService("k0", CAL, lambda: _Burst(FRAMES), publisher, ManualClock())
         rss_before = _rss_bytes()
         service.run(should_stop=lambda: False)  # returns when the burst is out
         pinned = _rss_bytes() - rss_before
