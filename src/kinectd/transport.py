@@ -15,7 +15,9 @@ nothing: the handshake fails and no message is delivered.
 
 from __future__ import annotations
 
+import datetime
 import logging
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +26,7 @@ import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
+from kinectd.endpoints import EndpointError, reachable_from_other_hosts
 from kinectd.protocol.codec import Part
 
 log = logging.getLogger(__name__)
@@ -32,6 +35,29 @@ DEFAULT_HWM = 100  # ~3 s of frames at 30 fps
 # On close a publisher gets this long to hand its queued messages over (the last frames of a
 # stream that ended), without hanging on a subscriber that went away.
 PUBLISHER_LINGER_MS = 500
+PLAIN_TEXT_BIND_WARNING = (
+    "%s: bound without CURVE on an interface other hosts can reach: anyone there may "
+    "subscribe, and anyone who can bind a capture endpoint may feed the fusion worker frames "
+    "under a sensor's name; set [security] curve = true (kinectd keys) or bind 127.0.0.1"
+)
+PLAIN_TEXT_CONNECT_WARNING = (
+    "%s: subscribed without CURVE to another host: its messages are neither encrypted nor "
+    "authenticated (anyone on the path may forge them); set [security] curve = true"
+)
+
+
+class TransportError(RuntimeError):
+    """A socket operation failed (e.g. sending on a closed socket)."""
+
+
+class BindError(TransportError):
+    """A server socket could not bind its endpoint (in use by another program, an address
+    this host does not have, no permission); names the endpoint."""
+
+    def __init__(self, endpoint: str, reason: str) -> None:
+        self.endpoint = endpoint
+        self.reason = reason
+        super().__init__(f"cannot bind {endpoint}: {reason}")
 
 
 class CurveKeyError(ValueError):
@@ -74,11 +100,68 @@ def _load_certificate(path: Path) -> tuple[bytes, bytes | None]:
     return public, secret
 
 
+# A secret key is readable by its owner only; it is created with this mode (not chmod-ed
+# afterwards), so that it is never readable by others, not even for a moment.
+SECRET_KEY_MODE = 0o600
+PUBLIC_KEY_MODE = 0o644
+
+
 def generate_keys(folder: Path, name: str) -> tuple[Path, Path]:
-    """Write ``name.key`` (public) and ``name.key_secret`` in ``folder``; their paths."""
+    """Write ``name.key`` (public, 0644) and ``name.key_secret`` (0600) in ``folder``; their
+    paths. Existing files of that name are replaced (atomically: a reader sees the old key
+    or the new one, never half a file).
+
+    zmq.auth.create_certificates writes with the umask's mode (0644: world-readable secret
+    keys), so the certificates are written here, in its format (zmq.auth.load_certificate
+    reads them).
+    """
     folder.mkdir(parents=True, exist_ok=True)
-    public, secret = zmq.auth.create_certificates(str(folder), name)
-    return Path(public), Path(secret)
+    public, secret = zmq.curve_keypair()
+    stamp = datetime.datetime.now().isoformat(timespec="seconds")
+    public_path, secret_path = folder / f"{name}.key", folder / f"{name}.key_secret"
+    _write_certificate(public_path, _certificate(stamp, "Public", public, None), PUBLIC_KEY_MODE)
+    _write_certificate(
+        secret_path, _certificate(stamp, "**Secret**", public, secret), SECRET_KEY_MODE
+    )
+    return public_path, secret_path
+
+
+def authorize_key(public: Path, folder: Path) -> Path:
+    """Copy the public certificate ``public`` into the authorised-keys ``folder`` (0644)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    copy = folder / public.name
+    _write_certificate(copy, public.read_text(encoding="ascii"), PUBLIC_KEY_MODE)
+    return copy
+
+
+def _certificate(stamp: str, kind: str, public: bytes, secret: bytes | None) -> str:
+    lines = [
+        f"#   ****  Generated on {stamp} by kinectd  ****",
+        f"#   ZeroMQ CURVE {kind} Certificate",
+        "",
+        "metadata",
+        "curve",
+        f'    public-key = "{public.decode("ascii")}"',
+    ]
+    if secret is not None:
+        lines.append(f'    secret-key = "{secret.decode("ascii")}"')
+    return "\n".join(lines) + "\n"
+
+
+def _write_certificate(path: Path, text: str, mode: int) -> None:
+    """``text`` into ``path``: a new file opened with ``mode`` (O_EXCL, no symlink
+    followed) beside it, then renamed over ``path``."""
+    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, mode)
+    try:
+        with os.fdopen(fd, "w", encoding="ascii") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 class Transport:
@@ -111,11 +194,16 @@ class Transport:
         self._sockets.append(sock)
         return sock
 
+    def _bind(self, sock: zmq.Socket[bytes], endpoint: str) -> None:
+        _bind(sock, endpoint)
+        if self._curve is None and _exposed(endpoint):
+            log.warning(PLAIN_TEXT_BIND_WARNING, endpoint)
+
     def publisher(self, endpoint: str, hwm: int = DEFAULT_HWM) -> Publisher:
         sock = self._socket(zmq.PUB, server=True)
         sock.setsockopt(zmq.SNDHWM, hwm)
         sock.setsockopt(zmq.LINGER, PUBLISHER_LINGER_MS)
-        sock.bind(endpoint)
+        self._bind(sock, endpoint)
         return Publisher(sock)
 
     def xpublisher(self, endpoint: str, hwm: int) -> XPublisher:
@@ -125,25 +213,35 @@ class Transport:
         sock.setsockopt(zmq.XPUB_VERBOSER, 1)
         sock.setsockopt(zmq.SNDHWM, hwm)
         sock.setsockopt(zmq.LINGER, PUBLISHER_LINGER_MS)
-        sock.bind(endpoint)
+        self._bind(sock, endpoint)
         return XPublisher(sock)
 
     def subscriber(
-        self, endpoints: Sequence[str], topics: Sequence[str] = ("",), hwm: int = DEFAULT_HWM
+        self,
+        endpoints: Sequence[str],
+        topics: Sequence[str] = ("",),
+        hwm: int = DEFAULT_HWM,
+        *,
+        kernel_buffer_bytes: int | None = None,
     ) -> Subscriber:
+        """``kernel_buffer_bytes``: the OS receive buffer (SO_RCVBUF; None: the system's)."""
         sock = self._socket(zmq.SUB, server=False)
         sock.setsockopt(zmq.RCVHWM, hwm)
+        if kernel_buffer_bytes is not None:
+            sock.setsockopt(zmq.RCVBUF, kernel_buffer_bytes)
         sock.setsockopt(zmq.LINGER, 0)
         for topic in topics:
             sock.setsockopt(zmq.SUBSCRIBE, topic.encode("ascii"))
         for endpoint in endpoints:
             sock.connect(endpoint)
+            if self._curve is None and _exposed(endpoint):
+                log.warning(PLAIN_TEXT_CONNECT_WARNING, endpoint)
         return Subscriber(sock)
 
     def replier(self, endpoint: str) -> Replier:
         sock = self._socket(zmq.REP, server=True)
         sock.setsockopt(zmq.LINGER, 0)
-        sock.bind(endpoint)
+        self._bind(sock, endpoint)
         return Replier(sock)
 
     def requester(self, endpoint: str) -> Requester:
@@ -165,6 +263,22 @@ class Transport:
         self._context.term()
 
 
+def _exposed(endpoint: str) -> bool:
+    try:
+        return reachable_from_other_hosts(endpoint)
+    except EndpointError:  # bound or connected by libzmq all the same: not ours to judge
+        return False
+
+
+def _bind(sock: zmq.Socket[bytes], endpoint: str) -> None:
+    try:
+        sock.bind(endpoint)
+    except zmq.ZMQError as exc:
+        sock.close(linger=0)
+        reason = zmq.strerror(exc.errno) if exc.errno is not None else str(exc)
+        raise BindError(endpoint, reason) from exc
+
+
 class _Endpoint:
     def __init__(self, socket: zmq.Socket[bytes]) -> None:
         self._socket = socket
@@ -177,10 +291,6 @@ class _Endpoint:
 
     def readable(self, timeout_s: float) -> bool:
         return bool(self._socket.poll(round(timeout_s * 1000)))
-
-
-class TransportError(RuntimeError):
-    """A socket operation failed (e.g. sending on a closed socket)."""
 
 
 class Publisher(_Endpoint):

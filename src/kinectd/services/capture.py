@@ -47,9 +47,23 @@ from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.offsets import ClockOffsetEstimator
 from kinectd.systemd import Notifier
 from kinectd.tracking.tracker import RgbdSkeleton
-from kinectd.transport import Publisher
+from kinectd.transport import Publisher, Transport
 
 log = logging.getLogger(__name__)
+
+# The capture PUB socket's high-water mark, in messages per subscriber. A subscriber that
+# stalls pins this many messages in the capture process (a 640 x 480 depth + RGB frame is
+# ~1.5 MB: ~6 MB here, ~150 MB at ZeroMQ's usual 100) and then loses frames. The fusion
+# worker wants only the newest frames, and a subscriber that keeps reading (kinectd record)
+# buffers on its own side (its RCVHWM), so a short queue here loses nothing it would keep.
+# ZMQ_CONFLATE (keep only the newest message) would be ideal but does not work with
+# multipart messages, which every kinectd message is.
+CAPTURE_HWM = 4
+
+
+def capture_publisher(transport: Transport, endpoint: str) -> Publisher:
+    """The capture process's PUB socket on ``endpoint`` (high-water mark CAPTURE_HWM)."""
+    return transport.publisher(endpoint, hwm=CAPTURE_HWM)
 
 
 @dataclass(frozen=True)
