@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import struct
 import subprocess
 import sys
 import textwrap
@@ -395,9 +396,14 @@ def test_truncation_anywhere_yields_a_prefix_and_a_warning(
     data = chunked_file.read_bytes()
     cut_path = tmp_path / "cut.mcap"
     recovered: list[int] = []
+    header_end = _header_end(data)
     for cut in _cut_offsets(chunked_file):
         cut_path.write_bytes(data[:cut])
         caplog.clear()
+        if cut < header_end:  # not even the header: nothing says this was a recording
+            with pytest.raises(RecordingError, match=r"cut\.mcap"):
+                read_recording(cut_path)
+            continue
         stats = ReadStats()
         with caplog.at_level(logging.WARNING, logger=LOGGER):
             got = list(read_recording(cut_path, stats=stats))
@@ -418,6 +424,13 @@ def test_truncation_anywhere_yields_a_prefix_and_a_warning(
     assert _recovered_at(data, _end(last) - 1, cut_path) < len(original)
 
 
+def _header_end(data: bytes) -> int:
+    """Where the Header record after the magic ends (the writer's first write)."""
+    opcode, length = struct.unpack_from("<BQ", data, 8)
+    assert opcode == 0x01
+    return int(8 + 9 + length)
+
+
 def _recovered_at(data: bytes, cut: int, path: Path) -> int:
     path.write_bytes(data[:cut])
     return len(list(read_recording(path)))
@@ -428,7 +441,7 @@ def test_metadata_survives_truncation_after_it(chunked_file: Path, tmp_path: Pat
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 3])
     assert read_metadata(cut) == {"seed": "7", "motion": "walk"}
-    cut.write_bytes(data[:20])
+    cut.write_bytes(data[: _header_end(data) + 5])
     assert read_metadata(cut) == {}
 
 
@@ -444,16 +457,43 @@ def test_a_file_that_is_not_mcap_raises_naming_it(tmp_path: Path) -> None:
     assert issubclass(RecordingError, ValueError)
 
 
-def test_an_empty_file_is_a_truncated_recording(
+@pytest.mark.parametrize(
+    ("data", "expected"),
+    [
+        (b"", r"empty\.mcap: empty file \(0 bytes\)"),
+        (b"\x89MCA", r"empty\.mcap: .*ends at byte 4, inside the magic"),
+        (b"\x89MCAP0\r\n", r"empty\.mcap: .*Header record.*ends at byte 8"),
+        (b"\x89MCAP0\r\n" + bytes(range(200)), r"empty\.mcap: .*Header record.*found opcode-0x0"),
+        (b"\x89MCAP0\r\n\x01" + (10**9).to_bytes(8, "little"), r"empty\.mcap: .*inside it"),
+        (b"\x89MCAP0\r\n\x01\x03" + bytes(7) + b"abc", r"empty\.mcap: .*does not parse"),
+    ],
+)
+def test_a_file_without_a_whole_header_is_not_a_recording(
+    tmp_path: Path, data: bytes, expected: str
+) -> None:
+    """Empty, cut inside the magic or header, or magic then garbage: an error naming the
+    file (the writer puts magic and header on disk first, so no recording looks like this)."""
+    path = tmp_path / "empty.mcap"
+    path.write_bytes(data)
+    for read in (read_recording, read_metadata, summarize):
+        with pytest.raises(RecordingError, match=expected):
+            read(path)
+
+
+def test_a_recording_cut_right_after_its_header_is_an_empty_truncated_one(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    path = tmp_path / "empty.mcap"
-    path.write_bytes(b"")
+    whole = tmp_path / "whole.mcap"
+    with RecordingWriter(whole) as w:
+        w.write(encode_truth(_truth(0)), 1)
+    data = whole.read_bytes()
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(data[: _header_end(data)])
     stats = ReadStats()
     with caplog.at_level(logging.WARNING, logger=LOGGER):
         assert list(read_recording(path, stats=stats)) == []
-    assert stats.truncated_at_byte == 0
-    assert "empty.mcap" in caplog.text
+    assert stats.truncated_at_byte == _header_end(data)
+    assert "cut.mcap" in caplog.text
 
 
 def test_a_corrupt_payload_is_skipped_counted_and_logged(

@@ -19,7 +19,15 @@ multipart message that travelled. ``log_time`` is the recorder's clock when it r
 message (nanoseconds; the writer insists it never decreases, so file order is log-time
 order); ``publish_time`` the sender's stamp when known, else the log time.
 
-Reading walks the file front to back, one top-level record at a time, and never trusts the
+Writing hands every record to the operating system as soon as the mcap writer makes it
+(no buffer of our own), and a recorder closes a chunk once it spans ``max_chunk_span_ns``
+of log time, so a killed recorder loses at most that much; ``close`` fsyncs. A write that
+fails (a full disk) cuts the file back to its last complete record and raises
+RecordingWriteError naming the file.
+
+Reading first checks the magic and a whole Header record (which the writer puts on disk
+first), so an empty or foreign file is an error naming it. Then it walks the file front to
+back, one top-level record at a time, and never trusts the
 summary: a recorder that was killed leaves a file without one, cut off anywhere. Every
 record is checked to lie wholly inside the file before it is parsed, so a truncated file
 yields every message of its complete chunks and then stops with a warning naming the byte
@@ -35,6 +43,7 @@ import operator
 import os
 import struct
 from collections.abc import Collection, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -45,7 +54,7 @@ import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, McapRecord, Message, Metadata
+from mcap.records import Channel, Chunk, Header, McapRecord, Message, Metadata
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -72,7 +81,27 @@ _DAMAGE_ERRORS = (McapError, struct.error, ValueError, zstandard.ZstdError, Runt
 
 
 class RecordingError(ValueError):
-    """A file that is not a recording at all; the text names the file and what was expected."""
+    """A recording that cannot be read or written; the text names the file and the problem.
+
+    Raised as such for a file that is not a recording at all (what was expected is named)."""
+
+
+class RecordingWriteError(RecordingError):
+    """A recording that could not be written on (a full disk, an I/O error).
+
+    The text names the file and the operating system's reason. The file is cut back to the
+    end of the last whole write, so everything written before stays readable.
+    """
+
+    def __init__(self, path: Path, error: OSError, kept_bytes: int) -> None:
+        reason = error.strerror or str(error)
+        super().__init__(
+            f"{path}: cannot write the recording: {reason}; the first {kept_bytes} bytes, "
+            "written before, stay readable"
+        )
+        self.path = path
+        self.errno = error.errno
+        self.kept_bytes = kept_bytes
 
 
 class Compression(Enum):
@@ -187,15 +216,70 @@ def _topic_of(parts: Sequence[Part]) -> str:
     return topic
 
 
+class _RecordFile:
+    """The file under a RecordingWriter: unbuffered, so each record the mcap writer hands
+    over is in the kernel when ``write`` returns (a kill -9 of the recorder cannot lose it;
+    only a power loss before :meth:`sync` can). A failed write cuts the file back to where
+    that write began, the end of the last complete records, and raises RecordingWriteError.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o666)
+        self._offset = 0
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        start = self._offset
+        view = memoryview(data).cast("B")
+        size = len(view)
+        try:
+            while view:
+                written = os.write(self._fd, view)
+                view = view[written:]
+                self._offset += written
+        except OSError as exc:
+            self._cut(start)
+            raise RecordingWriteError(self.path, exc, start) from exc
+        return size
+
+    def _cut(self, offset: int) -> None:
+        try:
+            os.ftruncate(self._fd, offset)
+            os.lseek(self._fd, offset, os.SEEK_SET)
+        except OSError as exc:  # the part written stays; the reader stops at its cut end
+            log.warning("%s: could not cut the failed write back off: %s", self.path, exc)
+        self._offset = offset
+
+    def tell(self) -> int:
+        return self._offset
+
+    def flush(self) -> None:
+        """Nothing is buffered here (the mcap writer calls this)."""
+
+    def sync(self) -> None:
+        """Make what was written durable (fsync): it then survives a power loss."""
+        try:
+            os.fsync(self._fd)
+        except OSError as exc:
+            raise RecordingWriteError(self.path, exc, self._offset) from exc
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
 class RecordingWriter:
     """Writes wire messages to an MCAP file (layout in the module docstring).
 
     The file is created (or overwritten) at once, with its header and metadata. Messages
-    collect in one chunk in memory; a chunk is compressed and written when it exceeds
-    ``chunk_size_bytes`` (so it holds at most that plus one message), and handed to the
-    operating system immediately, so a crashed or killed recorder loses at most the
-    unfinished chunk. :meth:`close` (or leaving the ``with`` block) writes the last chunk and
-    the summary. Not thread-safe: one writer per thread.
+    collect in one chunk in memory; the chunk is compressed and written when it exceeds
+    ``chunk_size_bytes`` (so it holds at most that plus one message) or, with
+    ``max_chunk_span_ns``, once it spans that much log time (see :meth:`flush_due`). What
+    is written goes straight to the operating system, so a killed recorder loses only the
+    unfinished chunk. :meth:`close` (or leaving the ``with`` block) writes the last chunk
+    and the summary, then fsyncs the file. Not thread-safe: one writer per thread.
+
+    A failed write (a full disk) raises RecordingWriteError naming the file; the file keeps
+    every complete chunk written before it, and the writer is then closed without summary.
 
     Messages are recorded as they came, valid or not; the reader skips and counts payloads
     that do not split back into a wire message.
@@ -207,27 +291,31 @@ class RecordingWriter:
         *,
         compression: Compression = Compression.ZSTD,
         chunk_size_bytes: int = DEFAULT_CHUNK_SIZE_BYTES,
+        max_chunk_span_ns: int | None = None,
         metadata: Mapping[str, str] | None = None,
     ) -> None:
-        if isinstance(chunk_size_bytes, bool) or not isinstance(chunk_size_bytes, int):
-            raise TypeError(f"chunk_size_bytes: expected an integer, got {chunk_size_bytes!r}")
-        if chunk_size_bytes < 1:
-            raise ValueError(f"chunk_size_bytes: must be positive, got {chunk_size_bytes}")
+        _check_positive("chunk_size_bytes", chunk_size_bytes)
+        if max_chunk_span_ns is not None:
+            _check_positive("max_chunk_span_ns", max_chunk_span_ns)
         meta = _checked_metadata(metadata)
         self.path = path
+        self._max_chunk_span_ns = max_chunk_span_ns
+        self._chunk_start_ns: int | None = None  # log time of the open chunk's first message
         self._channels: dict[str, int] = {}
         self._sequences: dict[int, int] = {}
         self._last_log_time_ns = 0
         self._closed = False
-        self._file = path.open("wb")
+        self._failed = False
+        self._file = _RecordFile(path)
         try:
             self._writer = Writer(
-                self._file, chunk_size=chunk_size_bytes, compression=_MCAP_COMPRESSION[compression]
+                self._file,  # type: ignore[arg-type]  # write/tell/flush is all it uses
+                chunk_size=chunk_size_bytes,
+                compression=_MCAP_COMPRESSION[compression],
             )
             self._writer.start(profile=PROFILE, library=f"kinectd {__version__} (mcap-python)")
             if meta is not None:
                 self._writer.add_metadata(METADATA_NAME, meta)
-            self._file.flush()
         except BaseException:
             self._file.close()
             raise
@@ -243,6 +331,11 @@ class RecordingWriter:
     ) -> None:
         self.close()
 
+    @property
+    def bytes_written(self) -> int:
+        """Bytes handed to the operating system so far (the file's size)."""
+        return self._file.tell()
+
     def write(
         self, parts: Sequence[Part], log_time_ns: int, publish_time_ns: int | None = None
     ) -> None:
@@ -250,27 +343,74 @@ class RecordingWriter:
 
         ``log_time_ns`` must not be earlier than the previous message's (file order is
         log-time order); ``publish_time_ns`` defaults to it. Raises ProtocolError for a
-        message without a topic and header, ValueError after close.
+        message without a topic and header, ValueError after close, RecordingWriteError
+        when the file cannot be written (the writer is closed then).
         """
         if self._closed:
             raise ValueError(f"{self.path}: recording is closed")
         topic = _topic_of(parts)
         payload = join_payload(parts)
         log_time, publish = self._stamps(log_time_ns, publish_time_ns)
-        channel = self._channel(topic)
-        sequence = self._sequences[channel]
-        self._sequences[channel] = (sequence + 1) % _UINT32_LIMIT
-        self._last_log_time_ns = log_time
-        self._writer.add_message(
-            channel_id=channel,
-            log_time=log_time,
-            data=payload,
-            publish_time=publish,
-            sequence=sequence,
-        )
-        # A chunk the mcap writer just finished sits partly in the file's buffer: push it to
-        # the OS now, so that it survives a kill. Without a finished chunk this is a no-op.
-        self._file.flush()
+        with self._failing_closes():
+            channel = self._channel(topic)
+            sequence = self._sequences[channel]
+            self._sequences[channel] = (sequence + 1) % _UINT32_LIMIT
+            self._last_log_time_ns = log_time
+            offset = self._file.tell()
+            self._writer.add_message(
+                channel_id=channel,
+                log_time=log_time,
+                data=payload,
+                publish_time=publish,
+                sequence=sequence,
+            )
+            if self._file.tell() != offset:  # the size bound wrote the chunk, this one in it
+                self._chunk_start_ns = None
+            elif self._chunk_start_ns is None:
+                self._chunk_start_ns = log_time
+            self._flush_if_due(log_time)
+
+    def flush_due(self, now_ns: int) -> None:
+        """Write the open chunk if it has spanned ``max_chunk_span_ns`` of log time by
+        ``now_ns`` (a time on the log-time clock). A recorder calls this while no message
+        comes, so that the last messages before a pause do not wait in memory."""
+        if self._closed:
+            return
+        with self._failing_closes():
+            self._flush_if_due(now_ns)
+
+    def _flush_if_due(self, now_ns: int) -> None:
+        span, start = self._max_chunk_span_ns, self._chunk_start_ns
+        if span is not None and start is not None and now_ns - start >= span:
+            self._flush_chunk()
+
+    def flush(self) -> None:
+        """Write the open chunk now (no-op without one)."""
+        if self._closed:
+            raise ValueError(f"{self.path}: recording is closed")
+        with self._failing_closes():
+            self._flush_chunk()
+
+    def _flush_chunk(self) -> None:
+        self._writer.flush()  # type: ignore[no-untyped-call]
+        self._chunk_start_ns = None
+
+    def sync(self) -> None:
+        """fsync the file: what was written survives a power loss (the open chunk is not
+        written; :meth:`flush` first for that)."""
+        if self._closed:
+            raise ValueError(f"{self.path}: recording is closed")
+        with self._failing_closes():
+            self._file.sync()
+
+    @contextmanager
+    def _failing_closes(self) -> Iterator[None]:
+        try:
+            yield
+        except RecordingWriteError:
+            self._failed = True
+            self.close()
+            raise
 
     def _stamps(self, log_time_ns: int, publish_time_ns: int | None) -> tuple[int, int]:
         log_time = _checked_time("log_time_ns", log_time_ns)
@@ -289,40 +429,88 @@ class RecordingWriter:
             return channel
         if len(self._channels) >= _MAX_CHANNELS:
             raise ValueError(f"{self.path}: more than {_MAX_CHANNELS} topics in one recording")
+        offset = self._file.tell()
         channel = self._writer.register_channel(
             topic=topic,
             message_encoding=MESSAGE_ENCODING,
             schema_id=0,
             metadata={"protocol": str(PROTOCOL_MAJOR)},
         )
+        if self._file.tell() != offset:  # registering wrote the open chunk
+            self._chunk_start_ns = None
         self._channels[topic] = channel
         self._sequences[channel] = 0
         return channel
 
     def close(self) -> None:
-        """Write the last chunk, the summary and the footer; close the file. Idempotent."""
+        """Write the last chunk, the summary and the footer; fsync and close the file.
+
+        Idempotent. After a failed write only the fsync and close are left to do.
+        """
         if self._closed:
             return
         self._closed = True
         try:
-            self._writer.finish()  # type: ignore[no-untyped-call]
+            if not self._failed:
+                self._writer.finish()  # type: ignore[no-untyped-call]
+                self._file.sync()
+            else:
+                self._sync_what_is_left()
         finally:
             self._file.close()
+
+    def _sync_what_is_left(self) -> None:
+        try:
+            self._file.sync()
+        except RecordingWriteError as exc:  # the write error already raised says more
+            log.warning("%s", exc)
+
+
+def _check_positive(name: str, value: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{name}: expected an integer, got {value!r}")
+    if value < 1:
+        raise ValueError(f"{name}: must be positive, got {value}")
 
 
 # ---------------------------------------------------------------- record scanning
 
 
-def _check_magic(path: Path) -> None:
-    """Raise RecordingError unless the file starts with the MCAP magic (or a cut-off part
-    of it: a recording killed at once is truncated, not foreign)."""
+def _check_start(path: Path) -> None:
+    """Raise RecordingError unless the file starts like an MCAP recording: the magic, then a
+    whole Header record. The writer puts both on disk before anything else, so a recording
+    cut off anywhere later still passes; an empty file, a foreign one, or magic followed by
+    garbage does not."""
     with path.open("rb") as f:
-        head = f.read(len(MAGIC))
-    if not MAGIC.startswith(head):
-        raise RecordingError(
-            f"{path}: not an MCAP recording: expected the MCAP magic {MAGIC!r} at byte 0, "
-            f"found {head!r}"
-        )
+        head = f.read(len(MAGIC) + _RECORD_PREFIX.size)
+        if not head:
+            raise RecordingError(f"{path}: empty file (0 bytes), not an MCAP recording")
+        if head[: len(MAGIC)] != MAGIC:
+            if MAGIC.startswith(head):
+                raise _no_header(path, f"the file ends at byte {len(head)}, inside the magic")
+            raise RecordingError(
+                f"{path}: not an MCAP recording: expected the MCAP magic {MAGIC!r} at byte 0, "
+                f"found {head[: len(MAGIC)]!r}"
+            )
+        if len(head) < len(MAGIC) + _RECORD_PREFIX.size:
+            raise _no_header(path, f"the file ends at byte {len(head)}")
+        opcode, length = _RECORD_PREFIX.unpack(head[len(MAGIC) :])
+        if opcode != Opcode.HEADER:
+            raise _no_header(path, f"found {_opcode_name(opcode)} at byte {len(MAGIC)}")
+        size = os.fstat(f.fileno()).st_size
+        if len(head) + length > size:
+            raise _no_header(path, f"the file ends at byte {size}, inside it")
+        try:
+            Header.read(ReadDataStream(io.BytesIO(f.read(length))))
+        except _DAMAGE_ERRORS as exc:
+            raise _no_header(path, f"it does not parse ({type(exc).__name__}: {exc})") from exc
+
+
+def _no_header(path: Path, what: str) -> RecordingError:
+    return RecordingError(
+        f"{path}: not an MCAP recording (or one cut off at its very start): expected an "
+        f"MCAP Header record after the magic, but {what}"
+    )
 
 
 @dataclass(frozen=True)
@@ -504,9 +692,10 @@ def read_recording(
     where it stops; bad payloads and damaged chunks are skipped and logged. ``stats``, when
     given, is filled in (see :class:`ReadStats`).
 
-    Raises RecordingError at once if the file is not MCAP (OSError if it cannot be opened).
+    Raises RecordingError at once if the file is not MCAP or holds no whole Header record
+    (an empty file, say), OSError if it cannot be opened.
     """
-    _check_magic(path)
+    _check_start(path)
     decoder = _Decoder(path, _prefixes(topics), stats if stats is not None else ReadStats())
     return _read_messages(decoder)
 
@@ -533,9 +722,9 @@ def read_metadata(path: Path) -> dict[str, str]:
     Only the data section is scanned, chunks are seeked over, and the scan stops at the
     first such record (the writer puts it right after the header), so this is cheap even on
     long recordings and works on a truncated file that got as far as the metadata.
-    Raises RecordingError if the file is not MCAP.
+    Raises RecordingError if the file is not MCAP or holds no whole Header record.
     """
-    _check_magic(path)
+    _check_start(path)
     stats = ReadStats()
     with path.open("rb") as f:
         scan = _Scan(f)
