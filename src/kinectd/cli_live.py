@@ -112,6 +112,8 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="record only topics starting with this (repeatable; default everything), "
         "e.g. --topic skeleton. --topic status. to leave the frames out",
     )
+    # The fusion worker's `record start` child: where to report a fatal error before exiting.
+    rec.add_argument("--status-fd", type=int, default=None, help=argparse.SUPPRESS)
     _add_config(rec)
 
     fusion = sub.add_parser(
@@ -312,11 +314,22 @@ def _capture(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
+    from kinectd.recording.mcap_file import RecordingError
 
+    try:
+        return _record_bus(args)
+    except (RecordingError, OSError) as exc:
+        if args.status_fd is not None:
+            with os.fdopen(args.status_fd, "w") as status:
+                status.write(f"{exc}\n")
+        raise
+
+
+def _record_bus(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import capture_endpoint
     from kinectd.recording.mcap_file import RecordingWriter
-    from kinectd.services.record import Recorder
+    from kinectd.services.record import CHUNK_SPAN_NS, Recorder
 
     cfg = _config(args.config)
     endpoints = args.endpoint or [
@@ -329,7 +342,9 @@ def _record(args: argparse.Namespace) -> int:
     try:
         subscriber = transport.subscriber(endpoints, topics=args.topic or [""])
         with RecordingWriter(
-            args.out, metadata={"generator": f"kinectd {__version__} record"}
+            args.out,
+            max_chunk_span_ns=CHUNK_SPAN_NS,
+            metadata={"generator": f"kinectd {__version__} record"},
         ) as w:
             recorder = Recorder(subscriber, w, SystemClock())
             recorder.run(

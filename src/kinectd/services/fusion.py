@@ -78,6 +78,9 @@ class RecordingControl(Protocol):
     @property
     def active(self) -> str | None: ...  # the file being written, if any
 
+    @property
+    def error(self) -> str | None: ...  # why the last recording ended without `record stop`
+
     def start(self, path: str | None) -> str: ...  # the file it writes
 
     def stop(self) -> str: ...  # the file it wrote
@@ -344,6 +347,8 @@ class FusionService:
             # without a facing sensor, new tracks, failed fits (docs/protocol.md, flags).
             "skeletons": {k: self.skeleton_counts[k] for k in ("held", *_COUNTED_FLAGS)},
             "recording": self._recording.active if self._recording is not None else None,
+            # After "recording": reading `active` is what notices a recorder that died.
+            "recording_error": self._recording.error if self._recording is not None else None,
             "weights": [
                 self.fuser.params.weights.alpha,
                 self.fuser.params.weights.beta,
