@@ -6,14 +6,12 @@ test publishes on); the full disk is a real 2 MB tmpfs, mounted here and removed
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 
@@ -26,22 +24,13 @@ from kinectd.recording.mcap_file import (
     read_recording,
 )
 from kinectd.transport import Transport
+from recording_harness import load_record_kill, mounted_tmpfs
 
 SPAN_NS = 500_000_000
 PERIOD_NS = 33_333_333
 
 
-def _bench() -> ModuleType:
-    path = Path(__file__).resolve().parents[1] / "bench" / "record_kill.py"
-    spec = importlib.util.spec_from_file_location("bench_record_kill", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-record_kill = _bench()
+record_kill = load_record_kill()
 
 
 def _seqs(path: Path) -> list[int]:
@@ -50,21 +39,8 @@ def _seqs(path: Path) -> list[int]:
 
 @pytest.fixture
 def small_disk(tmp_path: Path) -> Iterator[Path]:
-    """A real 2 MB tmpfs (skipped where mounting is not allowed), unmounted afterwards."""
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    result = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    if result.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {result.stderr.strip()}")
-    try:
+    with mounted_tmpfs(tmp_path / "disk") as mount:
         yield mount
-    finally:
-        subprocess.run(["umount", str(mount)], check=True)
 
 
 # ---------------------------------------------------------------- time-bounded chunks
@@ -115,18 +91,25 @@ def test_kill_9_of_kinectd_record_loses_at_most_a_second(tmp_path: Path, kind: o
 # ---------------------------------------------------------------- full disk
 
 
+def _fill(writer: RecordingWriter, written: list[int]) -> None:
+    """Skeletons of ~2 kB until the writer fails (a 2 MB disk is full long before 100 000)."""
+    for seq in range(100_000):
+        writer.write(record_kill.skeleton_parts(seq, seq * PERIOD_NS), seq * PERIOD_NS)
+        written.append(seq)
+
+
 def test_a_full_disk_raises_naming_the_file_and_keeps_the_earlier_chunks(
     small_disk: Path,
 ) -> None:
     path = small_disk / "full.mcap"
     writer = RecordingWriter(path, max_chunk_span_ns=SPAN_NS)
-    seq = 0
+    written: list[int] = []
     with pytest.raises(RecordingWriteError) as raised:
-        while seq < 100_000:  # ~2 kB each: the 2 MB disk is full long before
-            writer.write(record_kill.skeleton_parts(seq, seq * PERIOD_NS), seq * PERIOD_NS)
-            seq += 1
+        _fill(writer, written)
+    seq = len(written)
     message = str(raised.value)
-    assert str(path) in message and "No space left on device" in message
+    assert str(path) in message
+    assert "No space left on device" in message
     assert isinstance(raised.value, RecordingError)
     with pytest.raises(ValueError, match="closed"):
         writer.write(record_kill.skeleton_parts(seq, seq * PERIOD_NS), seq * PERIOD_NS)
