@@ -817,9 +817,14 @@ def _export_bvh(args: argparse.Namespace) -> None:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from kinectd.offline.info import format_info, recording_info
+    from kinectd.offline.info import format_info, recording_info, unreadable
 
-    sys.stdout.write(format_info(recording_info(args.recording)))
+    info = recording_info(args.recording)
+    sys.stdout.write(format_info(info))
+    problem = unreadable(info)
+    if problem is not None:
+        log.error("%s", problem)
+        return 1
     return 0
 
 

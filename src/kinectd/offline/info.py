@@ -3,6 +3,10 @@
 Drops are counted from the device's frame counter: a ``frame.<sensor>`` message carries
 ``frame_index``, which skips the frames the sensor or the host lost, so the gaps between
 consecutive indices are the frames that never reached the recording.
+
+A file that is not a recording (empty, foreign, no MCAP header) is a RecordingError naming
+it; one with no readable message though not a complete empty recording is
+:func:`unreadable` (the command prints what it found and exits 1).
 """
 
 from __future__ import annotations
@@ -62,6 +66,22 @@ def recording_info(path: Path) -> RecordingInfo:
         sensor = rec.topic[len(FRAME_PREFIX) :]
         info.sensors.setdefault(sensor, FrameCounter()).add(index)
     return info
+
+
+def unreadable(info: RecordingInfo) -> str | None:
+    """Why the recording is of no use, naming it: a file cut off or damaged before its
+    first readable message. None when it holds a message, or is a complete empty one."""
+    s = info.summary
+    if s.messages > 0 or (s.stats.truncated_at_byte is None and not s.stats.damaged_records):
+        return None
+    if s.stats.truncated_at_byte is not None:
+        where = (
+            f"it ends at byte {s.stats.truncated_at_byte} before any complete chunk (garbage "
+            "after the header, or a recorder killed at once)"
+        )
+    else:
+        where = f"{s.stats.damaged_records} damaged records and no other message"
+    return f"{s.path}: no readable message: {where}"
 
 
 def format_info(info: RecordingInfo) -> str:
