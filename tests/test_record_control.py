@@ -191,10 +191,11 @@ def test_a_full_disk_ends_the_recording_and_status_names_the_file(
         publisher = transport.publisher(worker.capture_endpoint, hwm=10_000)
         seq, end = 0, time.monotonic() + 60.0
         while worker.status()["recording"] is not None and time.monotonic() < end:
-            for _ in range(20):  # skeletons on the capture endpoint: the fusion ignores them
-                publisher.send(record_kill.skeleton_parts(seq, time.monotonic_ns()))
-                seq += 1
-            time.sleep(1 / 30)  # pacing of the load, not a wait for a condition
+            for _ in range(5):
+                for _ in range(40):  # skeletons on the capture endpoint: fusion ignores them
+                    publisher.send(record_kill.skeleton_parts(seq, time.monotonic_ns()))
+                    seq += 1
+                time.sleep(1 / 30)  # pacing of the load, not a wait for a condition
     finally:
         transport.close()
     status = worker.status()
