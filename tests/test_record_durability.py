@@ -7,14 +7,17 @@ test publishes on); the full disk is a real 2 MB tmpfs, mounted here and removed
 from __future__ import annotations
 
 import logging
+import os
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import cast
 
 import pytest
 
+from kinectd.clock import ManualClock
 from kinectd.protocol.codec import decode
 from kinectd.recording.mcap_file import (
     ReadStats,
@@ -23,7 +26,8 @@ from kinectd.recording.mcap_file import (
     RecordingWriter,
     read_recording,
 )
-from kinectd.transport import Transport
+from kinectd.services.record import Recorder
+from kinectd.transport import Subscriber, Transport
 from recording_harness import load_record_kill, mounted_tmpfs
 
 SPAN_NS = 500_000_000
@@ -72,6 +76,56 @@ def test_without_a_span_bound_chunks_close_by_size_only(tmp_path: Path) -> None:
         assert _seqs(path) == []  # 100 s of log time, 200 kB: still one open chunk
         writer.flush()
         assert _seqs(path) == list(range(100))
+
+
+class _Bus:
+    """A subscriber whose recv gives one skeleton per 1/30 s of a ManualClock, for
+    ``active_s``, then nothing (a quiet bus), and stops the run after ``total_s``."""
+
+    def __init__(self, clock: ManualClock, active_s: float, total_s: float) -> None:
+        self._clock, self._active_s, self._total_s = clock, active_s, total_s
+        self.seq = 0
+
+    def recv(self, timeout_s: float) -> list[bytes] | None:
+        if self._clock.monotonic_ns() < self._active_s * 1e9:
+            self._clock.advance(1 / 30)
+            self.seq += 1
+            return record_kill.skeleton_parts(self.seq, self._clock.monotonic_ns())
+        self._clock.advance(timeout_s)
+        return None
+
+    def done(self) -> bool:
+        return self._clock.monotonic_ns() >= self._total_s * 1e9
+
+
+def test_the_recorder_fsyncs_every_second_and_writes_the_last_chunk_on_a_quiet_bus(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    synced: list[int] = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd))[1])
+    clock = ManualClock()
+    bus = _Bus(clock, active_s=3.0, total_s=4.0)
+    path = tmp_path / "quiet.mcap"
+    writer = RecordingWriter(path, max_chunk_span_ns=SPAN_NS, fsync_on_close=True)
+    recorder = Recorder(cast(Subscriber, bus), writer, clock)
+    recorder.run(bus.done)
+    # 3 s of messages and 1 s of quiet: every message is on disk before close...
+    assert _seqs(path) == list(range(1, bus.seq + 1))
+    assert len(synced) == 3  # ...fsynced at about 1 s, 2 s and 3 s while it grew
+    writer.close()
+    assert len(synced) == 4  # and once more on close, after the summary
+
+
+def test_fsync_on_close_is_asked_for(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    synced: list[int] = []
+    monkeypatch.setattr(os, "fsync", synced.append)
+    with RecordingWriter(tmp_path / "a.mcap"):
+        pass
+    assert synced == []  # an offline output: can be made again
+    with RecordingWriter(tmp_path / "b.mcap", fsync_on_close=True):
+        pass
+    assert len(synced) == 1
 
 
 # ---------------------------------------------------------------- kill -9

@@ -344,6 +344,7 @@ def _record_bus(args: argparse.Namespace) -> int:
         with RecordingWriter(
             args.out,
             max_chunk_span_ns=CHUNK_SPAN_NS,
+            fsync_on_close=True,
             metadata={"generator": f"kinectd {__version__} record"},
         ) as w:
             recorder = Recorder(subscriber, w, SystemClock())

@@ -21,15 +21,14 @@ order); ``publish_time`` the sender's stamp when known, else the log time.
 
 Writing hands every record to the operating system as soon as the mcap writer makes it
 (no buffer of our own), and a recorder closes a chunk once it spans ``max_chunk_span_ns``
-of log time, so a killed recorder loses at most that much; ``close`` fsyncs. A write that
+of log time, so a killed recorder loses at most that much; ``close`` can fsync. A write that
 fails (a full disk) cuts the file back to its last complete record and raises
 RecordingWriteError naming the file.
 
 Reading first checks the magic and a whole Header record (which the writer puts on disk
 first), so an empty or foreign file is an error naming it. Then it walks the file front to
-back, one top-level record at a time, and never trusts the
-summary: a recorder that was killed leaves a file without one, cut off anywhere. Every
-record is checked to lie wholly inside the file before it is parsed, so a truncated file
+back, one top-level record at a time, and never trusts the summary: a recorder that was
+killed leaves a file without one, cut off anywhere. Every record is checked to lie wholly inside the file before it is parsed, so a truncated file
 yields every message of its complete chunks and then stops with a warning naming the byte
 offset; a complete record that fails to parse (a damaged chunk) is skipped and counted.
 The record parsing itself is the ``mcap`` package's.
@@ -276,7 +275,8 @@ class RecordingWriter:
     ``max_chunk_span_ns``, once it spans that much log time (see :meth:`flush_due`). What
     is written goes straight to the operating system, so a killed recorder loses only the
     unfinished chunk. :meth:`close` (or leaving the ``with`` block) writes the last chunk
-    and the summary, then fsyncs the file. Not thread-safe: one writer per thread.
+    and the summary, then, with ``fsync_on_close``, fsyncs the file (a live recording,
+    which cannot be made again). Not thread-safe: one writer per thread.
 
     A failed write (a full disk) raises RecordingWriteError naming the file; the file keeps
     every complete chunk written before it, and the writer is then closed without summary.
@@ -292,6 +292,7 @@ class RecordingWriter:
         compression: Compression = Compression.ZSTD,
         chunk_size_bytes: int = DEFAULT_CHUNK_SIZE_BYTES,
         max_chunk_span_ns: int | None = None,
+        fsync_on_close: bool = False,
         metadata: Mapping[str, str] | None = None,
     ) -> None:
         _check_positive("chunk_size_bytes", chunk_size_bytes)
@@ -300,6 +301,7 @@ class RecordingWriter:
         meta = _checked_metadata(metadata)
         self.path = path
         self._max_chunk_span_ns = max_chunk_span_ns
+        self._fsync_on_close = fsync_on_close
         self._chunk_start_ns: int | None = None  # log time of the open chunk's first message
         self._channels: dict[str, int] = {}
         self._sequences: dict[int, int] = {}
@@ -443,23 +445,25 @@ class RecordingWriter:
         return channel
 
     def close(self) -> None:
-        """Write the last chunk, the summary and the footer; fsync and close the file.
-
-        Idempotent. After a failed write only the fsync and close are left to do.
+        """Write the last chunk, the summary and the footer; fsync (``fsync_on_close``) and
+        close the file. Idempotent. After a failed write only the fsync and close are left.
         """
         if self._closed:
             return
         self._closed = True
         try:
-            if not self._failed:
-                self._writer.finish()  # type: ignore[no-untyped-call]
-                self._file.sync()
-            else:
+            if self._failed:
                 self._sync_what_is_left()
+                return
+            self._writer.finish()  # type: ignore[no-untyped-call]
+            if self._fsync_on_close:
+                self._file.sync()
         finally:
             self._file.close()
 
     def _sync_what_is_left(self) -> None:
+        if not self._fsync_on_close:
+            return
         try:
             self._file.sync()
         except RecordingWriteError as exc:  # the write error already raised says more
