@@ -90,7 +90,8 @@ class _Bus:
         if self._clock.monotonic_ns() < self._active_s * 1e9:
             self._clock.advance(1 / 30)
             self.seq += 1
-            return record_kill.skeleton_parts(self.seq, self._clock.monotonic_ns())
+            parts: list[bytes] = record_kill.skeleton_parts(self.seq, self._clock.monotonic_ns())
+            return parts
         self._clock.advance(timeout_s)
         return None
 
@@ -103,7 +104,12 @@ def test_the_recorder_fsyncs_every_second_and_writes_the_last_chunk_on_a_quiet_b
 ) -> None:
     synced: list[int] = []
     real_fsync = os.fsync
-    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd))[1])
+
+    def spy(fd: int) -> None:
+        synced.append(fd)
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", spy)
     clock = ManualClock()
     bus = _Bus(clock, active_s=3.0, total_s=4.0)
     path = tmp_path / "quiet.mcap"

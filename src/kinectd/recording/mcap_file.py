@@ -28,10 +28,11 @@ RecordingWriteError naming the file.
 Reading first checks the magic and a whole Header record (which the writer puts on disk
 first), so an empty or foreign file is an error naming it. Then it walks the file front to
 back, one top-level record at a time, and never trusts the summary: a recorder that was
-killed leaves a file without one, cut off anywhere. Every record is checked to lie wholly inside the file before it is parsed, so a truncated file
-yields every message of its complete chunks and then stops with a warning naming the byte
-offset; a complete record that fails to parse (a damaged chunk) is skipped and counted.
-The record parsing itself is the ``mcap`` package's.
+killed leaves a file without one, cut off anywhere. Every record is checked to lie wholly
+inside the file before it is parsed, so a truncated file yields every message of its
+complete chunks and then stops with a warning naming the byte offset; a complete record
+that fails to parse (a damaged chunk) is skipped and counted. The record parsing itself is
+the ``mcap`` package's.
 """
 
 from __future__ import annotations
