@@ -146,7 +146,13 @@ def _tick_parts(kind: Kind, images: Images | None, sensors: int, seq: int) -> It
     yield skeleton_parts(seq, stamp)
 
 
-def kill_trial(kind: Kind, folder: Path, record_s: float = 3.0, sensors: int = 2) -> Trial:
+def kill_trial(
+    kind: Kind,
+    folder: Path,
+    record_s: float = 3.0,
+    sensors: int = 2,
+    compression: str = "zstd",
+) -> Trial:
     """One recorder killed after ``record_s`` of recording ``kind`` (module docstring)."""
     endpoint = f"ipc://{folder}/bus-{kind.value}"
     out = folder / f"killed-{kind.value}.mcap"
@@ -156,7 +162,10 @@ def kill_trial(kind: Kind, folder: Path, record_s: float = 3.0, sensors: int = 2
     try:
         publisher = transport.publisher(endpoint, hwm=HWM)
         recorder = subprocess.Popen(
-            [sys.executable, "-m", "kinectd", "record", "--endpoint", endpoint, "--out", str(out)],
+            [
+                *(sys.executable, "-m", "kinectd", "record", "--endpoint", endpoint),
+                *("--out", str(out), "--compression", compression),
+            ],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
         )
@@ -248,14 +257,19 @@ def main() -> None:
     parser.add_argument("--record-s", type=float, default=3.0)
     parser.add_argument("--sensors", type=int, default=2, help="depth+RGB streams (full kind)")
     parser.add_argument("--fsync", action="store_true", help="also measure fsync per chunk")
+    parser.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd")
     args = parser.parse_args()
     logging.getLogger("kinectd.recording").setLevel(logging.ERROR)  # truncated: expected
-    print(f"{os.cpu_count()} cores; {args.runs} runs per kind, {args.record_s} s recorded")
+    print(
+        f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; {args.runs} runs per "
+        f"kind, {args.record_s} s recorded, {args.compression}"
+    )
     with tempfile.TemporaryDirectory(prefix="record-kill-", dir=Path.cwd()) as tmp:
         folder = Path(tmp)
         for kind in Kind:
             trials = [
-                kill_trial(kind, folder, args.record_s, args.sensors) for _ in range(args.runs)
+                kill_trial(kind, folder, args.record_s, args.sensors, args.compression)
+                for _ in range(args.runs)
             ]
             for t in trials:
                 print(

@@ -112,6 +112,13 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="record only topics starting with this (repeatable; default everything), "
         "e.g. --topic skeleton. --topic status. to leave the frames out",
     )
+    rec.add_argument(
+        "--compression",
+        choices=["zstd", "lz4", "none"],
+        default="zstd",
+        help="chunk compression (lz4: about half zstd's CPU, 1.5x the size: a recorder "
+        "on a busy machine keeps up; docs/recording.md)",
+    )
     # The fusion worker's `record start` child: where to report a fatal error before exiting.
     rec.add_argument("--status-fd", type=int, default=None, help=argparse.SUPPRESS)
     _add_config(rec)
@@ -328,7 +335,7 @@ def _record(args: argparse.Namespace) -> int:
 def _record_bus(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import capture_endpoint
-    from kinectd.recording.mcap_file import RecordingWriter
+    from kinectd.recording.mcap_file import Compression, RecordingWriter
     from kinectd.services.record import CHUNK_SPAN_NS, Recorder
 
     cfg = _config(args.config)
@@ -343,6 +350,7 @@ def _record_bus(args: argparse.Namespace) -> int:
         subscriber = transport.subscriber(endpoints, topics=args.topic or [""])
         with RecordingWriter(
             args.out,
+            compression=Compression(args.compression),
             max_chunk_span_ns=CHUNK_SPAN_NS,
             fsync_on_close=True,
             metadata={"generator": f"kinectd {__version__} record"},
