@@ -350,6 +350,7 @@ def _fusion(args: argparse.Namespace) -> int:
     from kinectd.profile import load_actor_profile, resolve_profile_path
     from kinectd.services.face_detectors import build_face_detector
     from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+    from kinectd.services.health import HealthParams
     from kinectd.services.record import RecorderProcess
     from kinectd.systemd import Notifier, watchdog_interval_s
     from kinectd.tracking.blazepose import TrackerUnavailableError
@@ -374,6 +375,11 @@ def _fusion(args: argparse.Namespace) -> int:
         sync_clock=svc.sync_clock,
         status_period_s=svc.status_period_s,
         watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC")),
+        health=HealthParams(
+            window_s=svc.health_window_s,
+            latency_budget_ms=svc.latency_budget_ms,
+            max_joint_speed_m_s=svc.max_joint_speed_m_s,
+        ),
     )
     folder = args.recordings or Path(os.environ.get("STATE_DIRECTORY", "."))
     record_argv = [sys.executable, "-m", "kinectd", "record"]

@@ -538,6 +538,11 @@ class ServiceConfig:
     # How long after a set's time to wait for a late sensor before fusing what is there.
     sync_wait_ms: float = 50.0
     status_period_s: float = 1.0
+    # Health (status.fusion "healthy", docs/pipeline.md "Health"): judged over this window,
+    # unhealthy when the latency p99 exceeds its budget or a joint outruns the speed bound.
+    health_window_s: float = 3.0
+    latency_budget_ms: float = 100.0
+    max_joint_speed_m_s: float = 20.0
 
     def __post_init__(self) -> None:
         for key in ("skeleton_endpoint", "control_endpoint"):
@@ -550,6 +555,9 @@ class ServiceConfig:
         check_range("sync_tolerance_ms", self.sync_tolerance_ms, low=0.1, high=period_ms)
         check_range("sync_wait_ms", self.sync_wait_ms, low=0.0, high=1000.0)
         check_range("status_period_s", self.status_period_s, low=0.1, high=60.0)
+        check_range("health_window_s", self.health_window_s, low=0.5, high=600.0)
+        check_range("latency_budget_ms", self.latency_budget_ms, low=1.0, high=60_000.0)
+        check_range("max_joint_speed_m_s", self.max_joint_speed_m_s, low=0.1, high=10_000.0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -9,9 +9,10 @@ frame-set matcher; each set it emits is fused at once and published. The XPUB so
 high-water mark bounds what a subscriber may queue: a stalled one loses skeletons, the
 pipeline never waits for it.
 
-Under systemd: READY once the sockets are up, WATCHDOG while the loop runs and is healthy
-(:meth:`FusionService.healthy`: frames coming in but no set coming out is not), STATUS with
-each status message.
+Health (``healthy`` and its ``reasons`` in status.fusion) is judged over the last few seconds
+by the pure :class:`~kinectd.services.health.HealthMonitor`. Under systemd: READY once the
+sockets are up, WATCHDOG while the loop runs and no reason is the worker's own (a stall, or
+far fewer skeletons than its sensors' frames allow), STATUS with each status message.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from kinectd.protocol.messages import (
     encode_skeleton,
     frame_from_envelope,
 )
+from kinectd.services.health import EventWindow, HealthMonitor, HealthParams, HealthReport
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
@@ -57,7 +59,7 @@ _COUNTED_FLAGS = {
     "solver_failed": SkeletonFlag.SOLVER_FAILED,
 }
 
-LATENCY_WINDOW = 900  # the last 30 s of skeletons at 30 Hz
+FUSE_COST_WINDOW = 900  # the last 30 s of skeletons at 30 Hz
 
 
 @dataclass(frozen=True)
@@ -65,10 +67,10 @@ class FusionServiceParams:
     matcher: MatcherParams
     sync_clock: SyncClock = SyncClock.MONOTONIC
     status_period_s: float = 1.0
-    # Feed systemd's watchdog this often, and only while sets are fused (None: no watchdog).
+    # Feed systemd's watchdog this often, and only while no health reason is the worker's
+    # own (None: no watchdog).
     watchdog_interval_s: float | None = None
-    # The pipeline is healthy while a set was fused at most this long ago.
-    healthy_within_s: float = 2.0
+    health: HealthParams = field(default_factory=HealthParams)
     max_wait_s: float = 0.05  # the loop's longest sleep: control requests are this fast
 
 
@@ -85,11 +87,11 @@ class RecordingControl(Protocol):
 
 @dataclass
 class _SensorStats:
+    window: EventWindow  # arrivals, for the health monitor's frame rates
     frames: int = 0
     dropped: int = 0  # gaps in the device's frame counter
     last_frame_index: int | None = None
     last_host_ns: int | None = None
-    recent_ns: deque[int] = field(default_factory=lambda: deque(maxlen=120))
 
     def add(self, frame: FrameMessage, now_ns: int) -> None:
         self.frames += 1
@@ -97,17 +99,13 @@ class _SensorStats:
             self.dropped += frame.frame_index - self.last_frame_index - 1
         self.last_frame_index = frame.frame_index
         self.last_host_ns = now_ns
-        self.recent_ns.append(now_ns)
-
-    def fps(self, now_ns: int) -> float:
-        recent = [t for t in self.recent_ns if now_ns - t <= 1_000_000_000]
-        return float(max(len(recent) - 1, 0)) if len(recent) > 1 else 0.0
+        self.window.add(now_ns)
 
 
 class LatencyWindow:
-    """The last ``size`` latencies (ns) and their percentiles in milliseconds."""
+    """The last ``size`` durations (ns) and their percentiles in milliseconds."""
 
-    def __init__(self, size: int = LATENCY_WINDOW) -> None:
+    def __init__(self, size: int = FUSE_COST_WINDOW) -> None:
         self._ns: deque[int] = deque(maxlen=size)
 
     def add(self, latency_ns: int) -> None:
@@ -148,12 +146,14 @@ class FusionService:
         self._notifier = notifier or Notifier(None)
         self._matcher: FrameSetMatcher[FrameMessage] = FrameSetMatcher(params.matcher)
         sensors = params.matcher.sensors
-        self._sensors = {name: _SensorStats() for name in sensors}
+        self._health = HealthMonitor(
+            params.health, sensors, params.matcher.frame_period_ns, clock.monotonic_ns()
+        )
+        self._sensors = {name: _SensorStats(self._health.sensor_window(name)) for name in sensors}
         tolerance_ns = params.matcher.tolerance_ns
         self._offsets = {
             name: ArrivalOffsetTracker(drift_limit_ns=tolerance_ns) for name in sensors
         }
-        self._latency = LatencyWindow()
         self._fuse_cost = LatencyWindow()  # how long Fuser.step took
         self.bad_messages: Counter[str] = Counter()
         self.skeleton_counts: Counter[str] = Counter()
@@ -161,7 +161,6 @@ class FusionService:
         # Active topic subscriptions (a subscriber to two prefixes counts twice).
         self.subscriptions = 0
         self._seq = 0
-        self._last_fused_ns: int | None = None
         self._next_status_ns = 0
         self._next_watchdog_ns = 0
         pollables = [inbox, outbox] + ([control] if control is not None else [])
@@ -268,6 +267,7 @@ class FusionService:
             f.to_sensor_frame(frame_set.timestamps_ns[f.sensor] - f.host_ts_ns) for f in frames
         ]
         started_ns = self._clock.monotonic_ns()
+        self._health.frame_set(started_ns, frame_set.complete)
         try:
             skeleton = self.fuser.step(sensor_frames)
         except (ValueError, FloatingPointError) as exc:
@@ -289,8 +289,7 @@ class FusionService:
         self._seq += 1
         self.sets_fused += 1
         self._count_skeleton(skeleton)
-        self._latency.add(latency_ns)
-        self._last_fused_ns = now_ns
+        self._health.skeleton(now_ns, latency_ns, skeleton)
 
     def _count_skeleton(self, skeleton: UnifiedSkeleton) -> None:
         """What kind of skeletons went out (status.fusion ``skeletons``)."""
@@ -306,28 +305,32 @@ class FusionService:
         for subscribed, _topic in self._outbox.subscription_events():
             self.subscriptions = max(self.subscriptions + (1 if subscribed else -1), 0)
 
+    def health(self, now_ns: int) -> HealthReport:
+        """The verdict over the last ``health.window_s`` (kinectd.services.health)."""
+        return self._health.report(now_ns)
+
     def healthy(self, now_ns: int) -> bool:
-        """Fusing, or idle for want of frames (then the capture units' watchdogs are the
-        ones that fire: restarting the fusion worker would not bring a sensor back). Frames
-        coming in with no set coming out is the fusion worker's own failure."""
-        window_ns = self.params.healthy_within_s * 1e9
-        heard = [s.last_host_ns for s in self._sensors.values() if s.last_host_ns is not None]
-        frames_flowing = bool(heard) and now_ns - max(heard) <= window_ns
-        last = self._last_fused_ns
-        return not frames_flowing or (last is not None and now_ns - last <= window_ns)
+        return self.health(now_ns).healthy
 
     def status(self) -> dict[str, Any]:
         now_ns = self._clock.monotonic_ns()
         m = self._matcher.stats
+        health = self.health(now_ns)
         return {
             "kind": "status",
             "component": "fusion",
             "host_ts_ns": now_ns,
-            "healthy": self.healthy(now_ns),
+            "healthy": health.healthy,
+            "reasons": health.reason_texts(),
+            "health": {
+                **health.to_json(),
+                "latency_budget_ms": self.params.health.latency_budget_ms,
+            },
             "sets_fused": self.sets_fused,
             "complete_sets": m.complete_sets,
             "subscriptions": self.subscriptions,
-            "latency_ms": self._latency.percentiles_ms(),
+            # Over the health window (the newest fused frame's stamp to publication).
+            "latency_ms": dict(health.latency_ms),
             "fuse_ms": self._fuse_cost.percentiles_ms(),
             "sync": {
                 "clock": self.params.sync_clock.value,
@@ -338,7 +341,10 @@ class FusionService:
                 "dropped_tolerance": m.frames_dropped_tolerance,
                 "pending": self._matcher.pending_frames,
             },
-            "sensors": {name: self._sensor_status(name, now_ns) for name in self._sensors},
+            "sensors": {
+                name: self._sensor_status(name, now_ns, health.sensor_fps[name])
+                for name in self._sensors
+            },
             "bad_messages": dict(self.bad_messages),
             # Of the sets fused: held (not a fit to their measurements), predicted, fitted
             # without a facing sensor, new tracks, failed fits (docs/protocol.md, flags).
@@ -351,10 +357,10 @@ class FusionService:
             ],
         }
 
-    def _sensor_status(self, name: str, now_ns: int) -> dict[str, Any]:
+    def _sensor_status(self, name: str, now_ns: int, fps: float) -> dict[str, Any]:
         s, offset = self._sensors[name], self._offsets[name]
         return {
-            "fps": s.fps(now_ns),
+            "fps": round(fps, 2),  # over the health window
             "frames": s.frames,
             "dropped": s.dropped,
             "last_seen_s": None if s.last_host_ns is None else (now_ns - s.last_host_ns) / 1e9,
@@ -366,17 +372,14 @@ class FusionService:
     def _publish_status(self, now_ns: int) -> None:
         header = self.status()
         self._outbox.send(encode("status.fusion", header))
-        live = sum(1 for v in header["sensors"].values() if v["fps"] > 0)
-        p50 = header["latency_ms"]["p50"]
-        self._notifier.notify(
-            status=f"fusion: {live}/{len(self._sensors)} sensors, {self.sets_fused} sets, "
-            f"latency p50 {p50} ms, {header['subscriptions']} subscriptions"
-        )
+        self._notifier.notify(status=status_line(header))
         self._next_status_ns = now_ns + round(self.params.status_period_s * 1e9)
 
     def _feed_watchdog(self, now_ns: int) -> None:
         interval = self.params.watchdog_interval_s
-        if interval is None or now_ns < self._next_watchdog_ns or not self.healthy(now_ns):
+        if interval is None or now_ns < self._next_watchdog_ns:
+            return
+        if not self.health(now_ns).feeds_watchdog:  # only the worker's own faults stop it
             return
         self._notifier.notify(watchdog=1)
         self._next_watchdog_ns = now_ns + round(interval * 1e9)
@@ -452,6 +455,19 @@ _COMMANDS: dict[str, Callable[[FusionService, list[str]], dict[str, Any]]] = {
     "help": FusionService._cmd_help,
 }
 _HELP = "commands: status, reset_bones, weights A B G, record start [PATH], record stop, time, help"
+
+
+def status_line(status: dict[str, Any]) -> str:
+    """systemd's STATUS= text for one status.fusion header."""
+    sensors = status["sensors"]
+    live = sum(1 for v in sensors.values() if v["fps"] > 0)
+    health = status["health"]
+    verdict = "healthy" if status["healthy"] else "UNHEALTHY: " + "; ".join(status["reasons"])
+    return (
+        f"fusion: {live}/{len(sensors)} sensors, {status['sets_fused']} sets, "
+        f"{health['skeletons_per_s']:.1f} skeletons/s, latency p99 {status['latency_ms']['p99']} "
+        f"ms, {status['subscriptions']} subscriptions; {verdict}"
+    )
 
 
 def unusable(frame: FrameMessage) -> str | None:
