@@ -144,7 +144,7 @@ def test_listen_and_ctl_speak_to_the_live_pipeline(pipeline: tuple[Path, Path, s
     assert len(lines[0]["positions_m"]) == 20
     assert lines[0]["joints"][0] == "HipCenter"
     ctl = subprocess.run(
-        [sys.executable, "-m", "kinectd", "ctl", "--config", str(config_path), "status"],
+        [sys.executable, "-m", "kinectd", "ctl", "--config", str(config_path), "status", "--json"],
         capture_output=True,
         text=True,
         timeout=60,

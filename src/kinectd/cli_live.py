@@ -140,6 +140,11 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "record start [PATH] | record stop | time | help",
     )
     ctl.add_argument("--endpoint", default=None, help="default: [service] control_endpoint")
+    ctl.add_argument(
+        "--json",
+        action="store_true",
+        help="status: the raw JSON reply instead of the summary (other commands: always JSON)",
+    )
     _add_config(ctl)
 
     keys = sub.add_parser("keys", help="generate CURVE key pairs for [security]")
@@ -526,7 +531,12 @@ def _ctl(args: argparse.Namespace) -> int:
         return 1
     finally:
         transport.close()
-    sys.stdout.write(json.dumps(reply, indent=2) + "\n")
+    if args.words == ["status"] and not args.json:
+        from kinectd.status_summary import fusion_summary
+
+        sys.stdout.write(fusion_summary(reply["status"]))
+    else:
+        sys.stdout.write(json.dumps(reply, indent=2) + "\n")
     return 0
 
 
