@@ -155,6 +155,18 @@ def test_listen_and_ctl_speak_to_the_live_pipeline(pipeline: tuple[Path, Path, s
     assert status["sets_fused"] > 0
     assert set(status["sensors"]) == {"k0", "k1"}
     assert status["subscriptions"] >= 0
+    summary = subprocess.run(
+        [sys.executable, "-m", "kinectd", "ctl", "--config", str(config_path), "status"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert summary.returncode == 0, summary.stderr
+    lines = summary.stdout.splitlines()
+    # Healthy or not depends on the machine's load; the verdict comes first either way.
+    assert lines[0] in ("fusion: healthy", "fusion: UNHEALTHY"), summary.stdout
+    assert [line.split()[0] for line in lines if line.startswith("  k")] == ["k0", "k1"]
 
 
 def test_the_node_subscriber_decodes_the_live_pipeline(
