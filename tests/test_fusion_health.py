@@ -258,3 +258,12 @@ def test_ctl_status_prints_a_summary_and_json_on_request(
     assert [f"  - {r}" for r in status["reasons"]] == lines[1 : 1 + len(status["reasons"])]
     assert other.returncode == 0, other.stderr
     assert json.loads(other.stdout)["monotonic_ns"] == rig.clock.monotonic_ns()
+
+
+def test_the_summary_of_a_reply_without_health_keys_still_prints() -> None:
+    from kinectd.status_summary import fusion_summary
+
+    text = fusion_summary({"healthy": False, "sets_fused": 3, "complete_sets": 1})
+    assert text.splitlines()[0] == "fusion: UNHEALTHY"
+    assert "sets:          3 fused, 1 complete (33 %)" in text
+    assert "bad messages:  none" in text

@@ -461,12 +461,13 @@ def status_line(status: dict[str, Any]) -> str:
     """systemd's STATUS= text for one status.fusion header."""
     sensors = status["sensors"]
     live = sum(1 for v in sensors.values() if v["fps"] > 0)
-    health = status["health"]
+    p99 = status["latency_ms"]["p99"]
     verdict = "healthy" if status["healthy"] else "UNHEALTHY: " + "; ".join(status["reasons"])
     return (
         f"fusion: {live}/{len(sensors)} sensors, {status['sets_fused']} sets, "
-        f"{health['skeletons_per_s']:.1f} skeletons/s, latency p99 {status['latency_ms']['p99']} "
-        f"ms, {status['subscriptions']} subscriptions; {verdict}"
+        f"{status['health']['skeletons_per_s']:.1f} skeletons/s, latency p99 "
+        f"{'-' if p99 is None else f'{p99:.0f}'} ms, {status['subscriptions']} subscriptions; "
+        f"{verdict}"
     )
 
 
