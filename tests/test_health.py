@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from kinectd.config import ConfigError, load_config
 from kinectd.fusion.types import SkeletonFlag, Terms, UnifiedSkeleton
 from kinectd.services.health import Fault, HealthMonitor, HealthParams, HealthReport
 from kinectd.validation import ParamError
@@ -267,3 +269,14 @@ def test_health_params_are_checked() -> None:
         HealthParams(latency_budget_ms=0.0)
     with pytest.raises(ParamError, match="window_s"):
         HealthParams(window_s=math.nan)
+
+
+def test_the_health_budgets_come_from_the_service_table(tmp_path: Path) -> None:
+    path = tmp_path / "config.toml"
+    path.write_text("[service]\nlatency_budget_ms = 40.0\nhealth_window_s = 5.0\n")
+    service = load_config(path).service
+    assert (service.latency_budget_ms, service.health_window_s) == (40.0, 5.0)
+    assert service.max_joint_speed_m_s == 20.0
+    path.write_text("[service]\nlatency_budget_ms = 0.0\n")
+    with pytest.raises(ConfigError, match=r"config\.toml: .*latency_budget_ms"):
+        load_config(path)
