@@ -150,6 +150,11 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "record start [PATH] | record stop | time | help",
     )
     ctl.add_argument("--endpoint", default=None, help="default: [service] control_endpoint")
+    ctl.add_argument(
+        "--json",
+        action="store_true",
+        help="status: the raw JSON reply instead of the summary (other commands: always JSON)",
+    )
     _add_config(ctl)
 
     keys = sub.add_parser("keys", help="generate CURVE key pairs for [security]")
@@ -404,6 +409,7 @@ def _fusion(args: argparse.Namespace) -> int:
     from kinectd.profile import load_actor_profile, resolve_profile_path
     from kinectd.services.face_detectors import build_face_detector
     from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+    from kinectd.services.health import HealthParams
     from kinectd.services.record import RecorderProcess
     from kinectd.systemd import Notifier, watchdog_interval_s
     from kinectd.tracking.blazepose import TrackerUnavailableError
@@ -428,6 +434,11 @@ def _fusion(args: argparse.Namespace) -> int:
         sync_clock=svc.sync_clock,
         status_period_s=svc.status_period_s,
         watchdog_interval_s=watchdog_interval_s(os.environ.get("WATCHDOG_USEC")),
+        health=HealthParams(
+            window_s=svc.health_window_s,
+            latency_budget_ms=svc.latency_budget_ms,
+            max_joint_speed_m_s=svc.max_joint_speed_m_s,
+        ),
     )
     folder = args.recordings or Path(os.environ.get("STATE_DIRECTORY", "."))
     record_argv = [sys.executable, "-m", "kinectd", "record"]
@@ -574,7 +585,12 @@ def _ctl(args: argparse.Namespace) -> int:
         return 1
     finally:
         transport.close()
-    sys.stdout.write(json.dumps(reply, indent=2) + "\n")
+    if args.words == ["status"] and not args.json:
+        from kinectd.status_summary import fusion_summary
+
+        sys.stdout.write(fusion_summary(reply["status"]))
+    else:
+        sys.stdout.write(json.dumps(reply, indent=2) + "\n")
     return 0
 
 
