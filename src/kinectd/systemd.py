@@ -17,9 +17,13 @@ class Notifier:
     def __init__(self, socket_path: str | None) -> None:
         self._address: str | None = None
         self._socket: socket.socket | None = None
+        self.failed_sends = 0
         if socket_path:
             self._address = "\0" + socket_path[1:] if socket_path.startswith("@") else socket_path
             self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            # A manager that stops reading fills the datagram queue (about ten messages):
+            # a blocking send would then freeze the service's loop, so a full queue drops.
+            self._socket.setblocking(False)
 
     @property
     def enabled(self) -> bool:
@@ -33,7 +37,11 @@ class Notifier:
         try:
             self._socket.sendto(payload, self._address)
         except OSError as exc:
-            log.warning("sd_notify to %s failed: %s", self._address, exc)
+            self.failed_sends += 1
+            if self.failed_sends == 1 or self.failed_sends % 1000 == 0:
+                log.warning(
+                    "sd_notify to %s failed (%d so far): %s", self._address, self.failed_sends, exc
+                )
 
     def close(self) -> None:
         if self._socket is not None:
