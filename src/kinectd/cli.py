@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -373,18 +374,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         stream=sys.stderr,
     )
     from kinectd.config import ConfigError
+    from kinectd.errors import KinectdError
 
+    # Only the user's errors become one line; anything else is a bug and keeps its traceback.
     try:
         return _COMMANDS[args.command](args)
     except ConfigError as exc:
         log.error("%s", exc)
         return 2
-    except (OSError, ValueError) as exc:
-        # Bad input files (BVH, recordings) raise ValueError subclasses naming file and problem.
+    except KinectdError as exc:
         log.error("%s", exc)
+        return 1
+    except OSError as exc:
+        log.error("%s", os_error_text(exc))
         return 1
     except KeyboardInterrupt:
         return 130
+
+
+def os_error_text(exc: OSError) -> str:
+    """``PATH: reason`` (both paths of a failed rename or link), else the error's own text."""
+    if exc.filename is None:
+        return str(exc)
+    paths = [os.fsdecode(exc.filename)]
+    if exc.filename2 is not None:
+        paths.append(os.fsdecode(exc.filename2))
+    reason = exc.strerror or str(exc)
+    return f"{' -> '.join(paths)}: {reason}"
 
 
 def _check_config(path: Path | None) -> int:
@@ -771,10 +787,11 @@ _EXPORT_OUTPUTS = ("bvh", "csv", "c3d")  # the --FORMAT options of kinectd expor
 def _export(args: argparse.Namespace) -> int:
     given = [f for f in _EXPORT_OUTPUTS if getattr(args, f) is not None]
     if not given:
-        raise ValueError(
-            "kinectd export: no output given; expected one or more of "
-            + ", ".join(f"--{f} OUT.{f}" for f in _EXPORT_OUTPUTS)
+        log.error(
+            "kinectd export: no output given; expected one or more of %s",
+            ", ".join(f"--{f} OUT.{f}" for f in _EXPORT_OUTPUTS),
         )
+        return 2
     _check_table_outputs(args)
     if args.bvh is not None:
         _export_bvh(args)
@@ -835,7 +852,6 @@ def _view_problem(args: argparse.Namespace) -> str | None:
 
 def _view(args: argparse.Namespace) -> int:
     import contextlib
-    import os
     import time
 
     from kinectd.offline.view import ViewRequest, run_view

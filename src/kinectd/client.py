@@ -19,6 +19,7 @@ from collections.abc import Iterator
 from types import TracebackType
 from typing import Any
 
+from kinectd.errors import KinectdError
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import UNIFIED_TOPIC, SkeletonMessage, skeleton_from_envelope
 from kinectd.transport import CurveKeys, Transport
@@ -88,7 +89,7 @@ class Subscriber(_Owned):
                 yield message
 
 
-class ControlError(RuntimeError):
+class ControlError(KinectdError, RuntimeError):
     """The fusion worker did not answer, or answered ``ok: false`` (its error message)."""
 
 

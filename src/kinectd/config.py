@@ -26,6 +26,7 @@ from typing import Any, Final, TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.errors import KinectdError
 from kinectd.fusion.params import FusionParams
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.camera import (
@@ -84,7 +85,7 @@ class _Nothing:
 NOTHING: Final = _Nothing()
 
 
-class ConfigError(ValueError):
+class ConfigError(KinectdError, ValueError):
     """A configuration problem, located by file and dotted key.
 
     Attributes:

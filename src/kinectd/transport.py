@@ -24,6 +24,7 @@ import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
+from kinectd.errors import KinectdError
 from kinectd.protocol.codec import Part
 
 log = logging.getLogger(__name__)
@@ -34,7 +35,11 @@ DEFAULT_HWM = 100  # ~3 s of frames at 30 fps
 PUBLISHER_LINGER_MS = 500
 
 
-class CurveKeyError(ValueError):
+class TransportError(KinectdError, RuntimeError):
+    """A socket operation failed (e.g. sending on a closed socket)."""
+
+
+class CurveKeyError(TransportError, ValueError):
     """A CURVE key file is missing or malformed (names the file)."""
 
 
@@ -177,10 +182,6 @@ class _Endpoint:
 
     def readable(self, timeout_s: float) -> bool:
         return bool(self._socket.poll(round(timeout_s * 1000)))
-
-
-class TransportError(RuntimeError):
-    """A socket operation failed (e.g. sending on a closed socket)."""
 
 
 class Publisher(_Endpoint):

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import math
 
+from kinectd.errors import KinectdError
 
-class ParamError(ValueError):
+
+class ParamError(KinectdError, ValueError):
     """A parameter has an impossible value.
 
     Attributes:

@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from kinectd.calibration.skeleton import CalibrationError
 from kinectd.geometry.camera import is_rigid, transform_points
 
 log = logging.getLogger(__name__)
@@ -44,7 +45,7 @@ MM_PER_M = 1000.0
 INSTALL_HINT = "ICP refinement needs open3d: pip install 'kinectd[icp]'"
 
 
-class IcpError(ValueError):
+class IcpError(CalibrationError):
     """The inputs cannot be refined (too few points, mismatched shapes, open3d missing)."""
 
 

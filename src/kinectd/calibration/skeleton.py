@@ -24,13 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.errors import KinectdError
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1, mirror_permutation
 
 FloatArray = npt.NDArray[np.float64]
 
 
-class CalibrationError(ValueError):
+class CalibrationError(KinectdError, ValueError):
     """Calibration is impossible with this input (the message says why and what to do)."""
 
 

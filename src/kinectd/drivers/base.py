@@ -16,6 +16,8 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.errors import KinectdError
+
 
 class Pacing(Enum):
     """How a driver that is not a live sensor hands out frames."""
@@ -24,7 +26,7 @@ class Pacing(Enum):
     FAST = "fast"  # as fast as the reader takes them
 
 
-class DriverError(RuntimeError):
+class DriverError(KinectdError, RuntimeError):
     """The sensor went away or failed; the capture process reports it and retries."""
 
 

@@ -26,6 +26,8 @@ import numpy.typing as npt
 import usb.core
 import usb.util
 
+from kinectd.drivers.base import DriverError
+
 KINECT_VENDOR_ID = 0x045E
 MODEL_1414_CAMERA_BCD = 267
 MAX_TILT_DEG = 31.0
@@ -75,7 +77,7 @@ _PRODUCTS: dict[int, tuple[Role, Model]] = {
 KINECT_PRODUCT_IDS = frozenset(_PRODUCTS)
 
 
-class UsbKinectError(RuntimeError):
+class UsbKinectError(DriverError):
     """A Kinect USB operation failed; the text says which device and why."""
 
 

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.errors import KinectdError
 from kinectd.export.table import SkeletonTrack
 from kinectd.skeleton.states import TrackingState
 
@@ -36,7 +37,7 @@ DEFAULT_RATE_HZ = 30.0  # a single skeleton has no interval to measure: the Kine
 INSTALL_HINT = "pip install 'kinectd[export]'"
 
 
-class C3dExportError(ValueError):
+class C3dExportError(KinectdError, ValueError):
     """A C3D file cannot be written (a bad file name, or ezc3d not installed)."""
 
 

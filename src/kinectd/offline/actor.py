@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kinectd.calibration.skeleton import CalibrationError
 from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.params import FacingDetector, FusionMode, FusionParams
 from kinectd.fusion.shape import BodyShapeEstimator
@@ -29,7 +30,7 @@ from kinectd.offline.fuse import matched_sets, sensor_names
 from kinectd.profile import save_actor_profile
 
 
-class ActorCalibrationError(ValueError):
+class ActorCalibrationError(CalibrationError):
     """The take cannot give the performer's bone lengths (named in the message)."""
 
 

@@ -13,6 +13,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+from kinectd.errors import KinectdError
 from kinectd.export import c3d
 from kinectd.export.table import CSV_COLUMNS, SkeletonTrack, frame_rows, skeleton_track
 from kinectd.fusion.types import UnifiedSkeleton
@@ -27,7 +28,7 @@ log = logging.getLogger(__name__)
 SKELETON_PREFIX = "skeleton."
 
 
-class ExportError(ValueError):
+class ExportError(KinectdError, ValueError):
     """The recording has nothing to export (the message names the file and what is missing)."""
 
 

@@ -48,6 +48,7 @@ import numpy.typing as npt
 from kinectd import __version__
 from kinectd.calibration.alignment import AlignmentParams, align_by_motion
 from kinectd.calibration.skeleton import CalibrationError
+from kinectd.errors import KinectdError
 from kinectd.fusion.types import SensorCalibration
 from kinectd.progress import Progress, Ticker
 from kinectd.protocol.messages import (
@@ -70,7 +71,7 @@ _NTU_NAME = re.compile(r"(S\d{3})(C\d{3})(P\d{3}R\d{3}A\d{3})\.skeleton")
 CSV_COLUMNS = ("time_s", "sensor", "joint", "x_m", "y_m", "z_m", "state")
 
 
-class TakeImportError(ValueError):
+class TakeImportError(KinectdError, ValueError):
     """An input file is not what its format says (the message names file, line, field)."""
 
 

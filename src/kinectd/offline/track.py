@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from kinectd import __version__
+from kinectd.errors import KinectdError
 from kinectd.offline.fuse import sensor_names
 from kinectd.offline.prefetch import Prefetch
 from kinectd.progress import Progress, Ticker
@@ -64,7 +65,7 @@ LandmarkSourceFactory = Callable[[], LandmarkSource]
 """Builds one sensor's landmark source (default: BlazePose in video mode)."""
 
 
-class TrackError(ValueError):
+class TrackError(KinectdError, ValueError):
     """A recording that cannot be re-tracked; the text names the file, sensor and problem."""
 
 

@@ -27,6 +27,8 @@ import msgpack
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.errors import KinectdError
+
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 2  # 1.1: skeletons' fused captures carry frame_index and device_ts_us;
 # 1.2: frames say what made their skeleton (skeleton_source)
@@ -42,7 +44,7 @@ MAX_BUFFER_DIMS = 4
 Part = bytes | memoryview
 
 
-class ProtocolError(ValueError):
+class ProtocolError(KinectdError, ValueError):
     """A message that does not follow the protocol; the text names the topic and the problem."""
 
 

@@ -50,6 +50,7 @@ from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from kinectd import __version__
+from kinectd.errors import KinectdError
 from kinectd.protocol.codec import PROTOCOL_MAJOR, Part, ProtocolError, join_payload, split_payload
 
 log = logging.getLogger("kinectd.recording")
@@ -71,7 +72,7 @@ _MAX_BAD_LOGGED = 10  # bad messages logged one by one; beyond that only counted
 _DAMAGE_ERRORS = (McapError, struct.error, ValueError, zstandard.ZstdError, RuntimeError)
 
 
-class RecordingError(ValueError):
+class RecordingError(KinectdError, ValueError):
     """A file that is not a recording at all; the text names the file and what was expected."""
 
 

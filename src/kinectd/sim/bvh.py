@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.errors import KinectdError
 from kinectd.skeleton.topology import KINECT_V1
 
 FloatArray = npt.NDArray[np.float64]
@@ -43,7 +44,7 @@ _SAMPLE_SNAP_FRAMES = 1e-6
 END_SITE_PREFIX = "End:"
 
 
-class BvhError(ValueError):
+class BvhError(KinectdError, ValueError):
     """A BVH file that cannot be read or mapped, with where and why.
 
     ``str(error)`` is ``"FILE:LINE: problem"`` (``"FILE: problem"`` when no line applies).

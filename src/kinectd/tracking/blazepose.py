@@ -28,6 +28,7 @@ from typing import Any, Self
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.errors import KinectdError
 from kinectd.fusion.types import FaceBox, FaceSearch, check_rgb_image
 from kinectd.tracking.landmarks import NUM_LANDMARKS, Landmarks
 
@@ -45,7 +46,7 @@ SEGMENTATION_THRESHOLD = 0.5
 """Pixels whose segmentation probability reaches this are the person's."""
 
 
-class TrackerUnavailableError(RuntimeError):
+class TrackerUnavailableError(KinectdError, RuntimeError):
     """The skeleton tracker's optional dependency (mediapipe) is not installed."""
 
 

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from kinectd.errors import KinectdError
 from kinectd.viewer.scene import FrameSetScene, SensorScene, UnifiedScene
 
 if TYPE_CHECKING:
@@ -45,7 +46,7 @@ UNIFIED_RGB = (255, 255, 255)
 NOT_FACING_RGB = (110, 110, 110)
 
 
-class ViewerUnavailableError(RuntimeError):
+class ViewerUnavailableError(KinectdError, RuntimeError):
     """rerun-sdk is not installed (the ``viewer`` extra)."""
 
 
