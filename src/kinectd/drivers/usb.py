@@ -27,6 +27,7 @@ import usb.core
 import usb.util
 
 from kinectd.drivers.base import DriverError
+from kinectd.validation import ParamError
 
 KINECT_VENDOR_ID = 0x045E
 MODEL_1414_CAMERA_BCD = 267
@@ -191,7 +192,7 @@ class Motor:
     def set_tilt_deg(self, degrees: float) -> float:
         """Ask for a tilt (clamped to +-31 degrees, half-degree steps); returns what was sent."""
         if not np.isfinite(degrees):
-            raise ValueError(f"degrees: expected a finite number, got {degrees!r}")
+            raise ParamError("degrees", "a finite number", degrees)
         clamped = float(np.clip(degrees, -MAX_TILT_DEG, MAX_TILT_DEG))
         half_steps = round(2.0 * clamped)
         self._out(0x31, struct.unpack("<H", struct.pack("<h", half_steps))[0])

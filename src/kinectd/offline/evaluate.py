@@ -53,7 +53,7 @@ from kinectd.protocol.messages import (
     TruthMessage,
     message_from_envelope,
 )
-from kinectd.recording.mcap_file import ReadStats, read_metadata, read_recording
+from kinectd.recording.mcap_file import ReadStats, RecordingError, read_metadata, read_recording
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 
@@ -297,6 +297,10 @@ def frame_time_s(times_s: FloatArray) -> float:
 
 def evaluate(path: Path) -> tuple[dict[str, Any], Aligned]:
     fused = read_fused(path)
+    if UNIFIED not in fused.skeletons:
+        raise RecordingError(
+            f"{path}: no skeleton.unified messages; expected the output of kinectd fuse"
+        )
     aligned = align(fused)
     report = build_report(
         aligned.methods, aligned.ideal_m, frame_time_s(aligned.times_s), aligned.views

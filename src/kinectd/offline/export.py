@@ -16,6 +16,7 @@ import numpy.typing as npt
 
 from kinectd.export import bvh
 from kinectd.offline.evaluate import UNIFIED, frame_time_s, read_fused
+from kinectd.offline.export_tables import ExportError
 from kinectd.skeleton.topology import KINECT_V1
 
 log = logging.getLogger(__name__)
@@ -55,7 +56,7 @@ def read_series(path: Path, method: str = UNIFIED) -> FusedSeries:
     by_seq = fused.skeletons.get(method)
     if not by_seq:
         found = ", ".join(sorted(m for m, s in fused.skeletons.items() if s)) or "none"
-        raise ValueError(
+        raise ExportError(
             f"{path}: no skeleton.{method} messages (methods found: {found}); expected a "
             "fused recording, the output of kinectd fuse"
         )
@@ -120,7 +121,7 @@ def export_bvh(
     try:
         take, result = bvh_take(series, options or BvhOptions())
     except ValueError as exc:
-        raise ValueError(f"{fused}: skeleton.{method}: {exc}") from exc
+        raise ExportError(f"{fused}: skeleton.{method}: {exc}") from exc
     if result.measured_bones:
         log.warning(
             "%s: no ideal length for %s: using the median measured length",

@@ -72,7 +72,13 @@ from kinectd.protocol.messages import (
     frame_from_envelope,
     truth_from_envelope,
 )
-from kinectd.recording.mcap_file import ReadStats, RecordingWriter, read_metadata, read_recording
+from kinectd.recording.mcap_file import (
+    ReadStats,
+    RecordingError,
+    RecordingWriter,
+    read_metadata,
+    read_recording,
+)
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
@@ -396,7 +402,7 @@ def run_fuse(
     started = time.perf_counter()
     sensors = sensor_names(request.recording)
     if not sensors:
-        raise ValueError(f"{request.recording}: no frame.<sensor> messages to fuse")
+        raise RecordingError(f"{request.recording}: no frame.<sensor> messages to fuse")
     inputs = _Inputs(truths={})
     metadata = {
         "generator": f"kinectd {__version__} fuse",
@@ -407,7 +413,7 @@ def run_fuse(
     }
     missing = sorted(set(sensors) - set(request.extrinsics or sensors))
     if missing:
-        raise ValueError(
+        raise RecordingError(
             f"{request.recording}: sensors {', '.join(missing)} have no extrinsics in the config"
         )
     with RecordingWriter(request.out, metadata=metadata) as writer:

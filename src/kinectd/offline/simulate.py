@@ -36,6 +36,7 @@ from kinectd.sim.clocks import SensorClock, random_clock
 from kinectd.sim.rig import nearest_depth_m, ring_rig, sensor_names
 from kinectd.sim.session import SessionOptions, simulate_session
 from kinectd.sim.truth import TruthTrack, check_offset, load_truth
+from kinectd.validation import ParamError
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ class SimulateRequest:
         if self.sensors is not None and (
             not isinstance(self.sensors, int) or isinstance(self.sensors, bool) or self.sensors < 1
         ):
-            raise ValueError(f"sensors: expected a whole number >= 1, got {self.sensors!r}")
+            raise ParamError("sensors", "a whole number >= 1", self.sensors)
         _check_number("rig_radius_m", self.rig_radius_m, positive=True)
         _check_number("rig_rotation_deg", self.rig_rotation_deg, positive=False)
         _check_number("sensor_height_m", self.sensor_height_m, positive=True)
@@ -88,7 +89,7 @@ def _check_number(option: str, value: float | None, *, positive: bool) -> None:
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
     if not ok or (positive and value <= 0.0):
         expected = "a finite number > 0" if positive else "a finite number"
-        raise ValueError(f"{option}: expected {expected}, got {value!r}")
+        raise ParamError(option, expected, value)
 
 
 @dataclass(frozen=True)

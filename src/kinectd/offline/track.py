@@ -58,6 +58,7 @@ from kinectd.recording.mcap_file import (
 from kinectd.services.capture import FrameSkeleton, no_skeleton, tracked_skeleton
 from kinectd.tracking.blazepose import BlazePoseTracker
 from kinectd.tracking.tracker import LandmarkSource, SkeletonFromRgbd
+from kinectd.validation import ParamError
 
 log = logging.getLogger(__name__)
 
@@ -87,11 +88,9 @@ class TrackRequest:
 
     def __post_init__(self) -> None:
         if isinstance(self.every, bool) or not isinstance(self.every, int) or self.every < 1:
-            raise ValueError(
-                f"every: expected an integer >= 1 (1 = track every frame), got {self.every!r}"
-            )
+            raise ParamError("every", "an integer >= 1 (1 = track every frame)", self.every)
         if self.sensors is not None and not self.sensors:
-            raise ValueError("sensors: expected at least one sensor name (or None for all)")
+            raise ParamError("sensors", "at least one sensor name (or None for all)", self.sensors)
 
 
 @dataclass

@@ -41,6 +41,7 @@ from kinectd.fusion.params import (
 )
 from kinectd.fusion.types import SensorFrame
 from kinectd.offline.fuse import matched_sets, sensor_names
+from kinectd.validation import ParamError
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +110,7 @@ def weight_grid(step: float) -> list[Weights]:
     """All (alpha, beta, gamma) >= 0 on a grid of ``step`` with alpha + beta + gamma = 1."""
     n = round(1.0 / step)
     if n < 1 or not math.isclose(n * step, 1.0, rel_tol=1e-9):
-        raise ValueError(f"step: expected 1/n for an integer n >= 1, got {step!r}")
+        raise ParamError("step", "1/n for an integer n >= 1", step)
     return [Weights(a / n, b / n, (n - a - b) / n) for a in range(n + 1) for b in range(n + 1 - a)]
 
 

@@ -30,7 +30,8 @@ from kinectd.protocol.messages import (
     frame_from_envelope,
     skeleton_from_envelope,
 )
-from kinectd.recording.mcap_file import ReadStats, read_metadata, read_recording
+from kinectd.recording.mcap_file import ReadStats, RecordingError, read_metadata, read_recording
+from kinectd.validation import ParamError
 from kinectd.viewer.rerun_log import SceneLogger
 from kinectd.viewer.scene import FrameSetScene, SceneParams, frame_set_scene
 
@@ -49,7 +50,7 @@ class ViewRequest:
 
     def __post_init__(self) -> None:
         if self.every < 1:
-            raise ValueError(f"every = {self.every}: expected an integer >= 1")
+            raise ParamError("every", "an integer >= 1", self.every)
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,7 @@ def _image_source(request: ViewRequest, metadata: Mapping[str, str]) -> Path:
     """Which recording holds the depth images of ``request.recording``'s frame sets."""
     if request.frames is not None:
         if not request.frames.is_file():
-            raise ValueError(f"--frames {request.frames}: no such recording")
+            raise RecordingError(f"--frames {request.frames}: no such recording")
         return request.frames
     source = metadata.get("source")
     if not source:

@@ -48,6 +48,7 @@ from kinectd.sync.offsets import ClockOffsetEstimator
 from kinectd.systemd import Notifier
 from kinectd.tracking.tracker import RgbdSkeleton
 from kinectd.transport import Publisher
+from kinectd.validation import ParamError
 
 log = logging.getLogger(__name__)
 
@@ -72,9 +73,10 @@ class CaptureParams:
 
     def __post_init__(self) -> None:
         if self.skeleton_every < 1 or self.tracker_window < 1:
-            raise ValueError(
-                f"skeleton_every and tracker_window: expected integers >= 1, got "
-                f"{self.skeleton_every} and {self.tracker_window}"
+            raise ParamError(
+                "skeleton_every and tracker_window",
+                "integers >= 1",
+                (self.skeleton_every, self.tracker_window),
             )
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from kinectd.config import Config, SensorDriver, SkeletonSource
 from kinectd.fusion.params import FaceDetectorKind, FacingDetector, FacingParams
 from kinectd.services.supervisor import ChildSpec
+from kinectd.validation import ParamError
 
 
 @dataclass(frozen=True)
@@ -65,12 +66,13 @@ def _uses_blazeface(facing: FacingParams) -> bool:
 
 
 def pipeline_children(cfg: Config, options: RunOptions, parent_pid: int) -> list[ChildSpec]:
-    """The children of ``kinectd run`` (ValueError naming an unknown fakenect sensor)."""
+    """The children of ``kinectd run`` (ParamError naming an unknown fakenect sensor)."""
     names = {s.name for s in cfg.sensors}
     unknown = sorted(set(options.fakenect_dumps) - names)
     if unknown:
         known = ", ".join(sorted(names))
-        raise ValueError(f"--fakenect {unknown[0]}=...: no such sensor (the config has {known})")
+        expected = f"SENSOR=DUMP for a sensor of the config ({known})"
+        raise ParamError("--fakenect", expected, unknown[0])
     children = [_capture_child(s.name, options, parent_pid) for s in cfg.sensors]
     if options.fusion:
         argv = [sys.executable, "-m", "kinectd", "fusion", "--parent-pid", str(parent_pid)]

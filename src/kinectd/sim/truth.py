@@ -19,6 +19,7 @@ import numpy.typing as npt
 
 from kinectd.sim.bvh import read_bvh, resample, to_kinect_v1
 from kinectd.sim.motion import ProceduralMotion, procedural_motion
+from kinectd.validation import ParamError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -56,27 +57,25 @@ def load_truth(
     BVH's path is centred; a built-in motion is already centred). Errors name the spec (and
     for BVH the file and line)."""
     if seconds is not None and not (np.isfinite(seconds) and seconds > 0):
-        raise ValueError(f"seconds: expected a number > 0, got {seconds!r}")
+        raise ParamError("seconds", "a number > 0", seconds)
     check_offset(offset_m, "offset_m")
     if spec.startswith(BUILTIN_PREFIX):
         name = spec[len(BUILTIN_PREFIX) :]
         if name not in builtin_names():
-            raise ValueError(
-                f"motion {spec!r}: unknown built-in; expected one of "
-                f"{', '.join(BUILTIN_PREFIX + n for n in builtin_names())}"
+            raise ParamError(
+                "motion", f"one of {', '.join(BUILTIN_PREFIX + n for n in builtin_names())}", spec
             )
         length_s = 8.0 if seconds is None else seconds
         joints = procedural_motion(name, length_s, truth_fps)
         return _track(_offset(joints, offset_m), truth_fps, spec)
     path = Path(spec)
     if path.suffix.lower() != ".bvh":
-        raise ValueError(f"motion {spec!r}: expected builtin:NAME or a .bvh file")
+        raise ParamError("motion", "builtin:NAME or a .bvh file", spec)
     positions, frame_time_s = to_kinect_v1(read_bvh(path))
     joints = resample(positions, frame_time_s, truth_fps)
     if not (np.isfinite(start_s) and 0.0 <= start_s < joints.shape[0] / truth_fps):
-        raise ValueError(
-            f"start_s: expected a time in [0, {joints.shape[0] / truth_fps:.2f}) s of {path}, "
-            f"got {start_s!r}"
+        raise ParamError(
+            "start_s", f"a time in [0, {joints.shape[0] / truth_fps:.2f}) s of {path}", start_s
         )
     joints = joints[round(start_s * truth_fps) :]
     if seconds is not None:
@@ -86,7 +85,7 @@ def load_truth(
 
 def _track(joints: FloatArray, fps: float, source: str) -> TruthTrack:
     if joints.shape[0] < 2:
-        raise ValueError(f"motion {source!r}: needs at least two samples, got {joints.shape[0]}")
+        raise ParamError(f"motion {source!r}", "at least two samples", joints.shape[0])
     return TruthTrack(np.arange(joints.shape[0]) / fps, joints, source)
 
 
@@ -101,7 +100,7 @@ def _centred(joints: FloatArray) -> FloatArray:
 
 
 def check_offset(offset_m: object, option: str) -> None:
-    """Raise a ValueError naming ``option`` unless ``offset_m`` is two finite numbers (x, z)."""
+    """Raise a ParamError naming ``option`` unless ``offset_m`` is two finite numbers (x, z)."""
     values = list(offset_m) if isinstance(offset_m, (tuple, list)) else None
     if (
         values is None
@@ -109,9 +108,7 @@ def check_offset(offset_m: object, option: str) -> None:
         or not all(isinstance(v, Real) and not isinstance(v, bool) for v in values)
         or not np.all(np.isfinite(np.asarray(values, dtype=np.float64)))
     ):
-        raise ValueError(
-            f"{option}: expected two finite numbers (x, z) in metres, got {offset_m!r}"
-        )
+        raise ParamError(option, "two finite numbers (x, z) in metres", offset_m)
 
 
 def _offset(joints: FloatArray, offset_m: tuple[float, float]) -> FloatArray:

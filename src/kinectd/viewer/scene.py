@@ -23,6 +23,7 @@ from kinectd.geometry.camera import Intrinsics, transform_points
 from kinectd.geometry.depth import MM_PER_M
 from kinectd.protocol.messages import FrameMessage
 from kinectd.skeleton.topology import KINECT_V1
+from kinectd.validation import ParamError
 
 FloatArray = npt.NDArray[np.float64]
 Float32Array = npt.NDArray[np.float32]
@@ -54,11 +55,11 @@ class SceneParams:
 
     def __post_init__(self) -> None:
         if self.step_px < 1:
-            raise ValueError(f"step_px = {self.step_px}: expected an integer >= 1")
+            raise ParamError("step_px", "an integer >= 1", self.step_px)
         if self.max_points < 0:
-            raise ValueError(f"max_points = {self.max_points}: expected an integer >= 0")
+            raise ParamError("max_points", "an integer >= 0", self.max_points)
         if not self.frustum_depth_m > 0:
-            raise ValueError(f"frustum_depth_m = {self.frustum_depth_m}: expected > 0")
+            raise ParamError("frustum_depth_m", "a number > 0", self.frustum_depth_m)
 
 
 @dataclass(frozen=True)
