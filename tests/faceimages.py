@@ -44,12 +44,12 @@ class SourceFace:
 
 def astronaut_face() -> SourceFace:
     """Eileen Collins; the frontal cascade's box at full resolution (scale 1.1, 3 neighbours)."""
-    return SourceFace(skimage.data.astronaut(), (177, 66, 95, 95), "frontal")
+    return SourceFace(skimage.data.astronaut(), (177, 66, 95, 95), "frontal")  # type: ignore[no-untyped-call]
 
 
 def cameraman_profile() -> SourceFace:
     """The cameraman, nose to the image's right (found by the mirrored profile cascade)."""
-    gray = skimage.data.camera()
+    gray = skimage.data.camera()  # type: ignore[no-untyped-call]
     rgb = np.repeat(gray[:, :, None], 3, axis=2)
     return SourceFace(rgb, (179, 101, 98, 98), "profile_right")
 
@@ -79,13 +79,14 @@ def background(seed: int = 0) -> RGBImage:
         axis=2,
     )
     noisy = base + rng.normal(0.0, 6.0, base.shape)
-    return np.clip(noisy, 0, 255).astype(np.uint8)
+    out: RGBImage = np.clip(noisy, 0, 255).astype(np.uint8)
+    return out
 
 
 def textured_background() -> RGBImage:
     """A faceless real photograph (the rocket, NASA, public domain) resized to 480 x 640."""
     return _to_uint8(
-        resize(skimage.data.rocket(), (IMAGE_HEIGHT_PX, IMAGE_WIDTH_PX, 3), anti_aliasing=True)
+        resize(skimage.data.rocket(), (IMAGE_HEIGHT_PX, IMAGE_WIDTH_PX, 3), anti_aliasing=True)  # type: ignore[no-untyped-call]
     )
 
 
@@ -120,7 +121,7 @@ def composite(
     out = (background() if base is None else base).copy()
     patch, (fx, fy) = _scaled_patch(face, face_width_px, margin_faces)
     if blur_sigma_px > 0.0:
-        patch = gaussian(patch, sigma=blur_sigma_px, channel_axis=2)
+        patch = gaussian(patch, sigma=blur_sigma_px, channel_axis=2)  # type: ignore[no-untyped-call]
     scale = face_width_px / face.box_px[2]
     x0 = round(center_px[0] - fx - face.box_px[2] * scale / 2)
     y0 = round(center_px[1] - fy - face.box_px[3] * scale / 2)
@@ -144,17 +145,17 @@ def back_of_head(
     photograph), tiled vertically by reflection.
     """
     out = (background() if base is None else base).copy()
-    astronaut = skimage.data.astronaut()
+    astronaut = skimage.data.astronaut()  # type: ignore[no-untyped-call]
     hair = astronaut[30:64, 192:280]
     skin = astronaut[78:90, 220:250]
     u, v = center_px
     half_w, half_h = head_width_px / 2, head_width_px * 0.62
     neck_w, neck_h = round(head_width_px * 0.55), round(head_width_px * 0.6)
-    neck = resize(skin, (neck_h, neck_w, 3), anti_aliasing=True)
+    neck = resize(skin, (neck_h, neck_w, 3), anti_aliasing=True)  # type: ignore[no-untyped-call]
     _paste(out, _to_uint8(neck), round(u - neck_w / 2), round(v + half_h * 0.6))
     texture_h = max(round(hair.shape[0] * head_width_px / 150.0), 2)
-    texture = resize(hair, (texture_h, round(2 * half_w) + 1, 3), anti_aliasing=True)
-    rows, cols = ellipse(v, u, half_h, half_w, shape=out.shape[:2])
+    texture = resize(hair, (texture_h, round(2 * half_w) + 1, 3), anti_aliasing=True)  # type: ignore[no-untyped-call]
+    rows, cols = ellipse(v, u, half_h, half_w, shape=out.shape[:2])  # type: ignore[no-untyped-call]
     ty = _reflect(rows - round(v - half_h), texture.shape[0])
     tx = np.clip(cols - round(u - half_w), 0, texture.shape[1] - 1)
     out[rows, cols] = _to_uint8(texture[ty, tx])
@@ -182,7 +183,7 @@ def _scaled_patch(
     crop = face.image[sy0:sy1, sx0:sx1]
     shape = (max(round((sy1 - sy0) * scale), 1), max(round((sx1 - sx0) * scale), 1), 3)
     # resize maps uint8 to float in [0, 1].
-    patch = resize(crop, shape, anti_aliasing=scale < 1.0)
+    patch = resize(crop, shape, anti_aliasing=scale < 1.0)  # type: ignore[no-untyped-call]
     return patch, (round((x - sx0) * scale), round((y - sy0) * scale))
 
 

@@ -30,7 +30,8 @@ def _rotation(axis: np.ndarray, angle_deg: float) -> np.ndarray:
     k = axis / np.linalg.norm(axis)
     skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     a = np.radians(angle_deg)
-    return np.eye(3) + np.sin(a) * skew + (1 - np.cos(a)) * skew @ skew
+    rotation: np.ndarray = np.eye(3) + np.sin(a) * skew + (1 - np.cos(a)) * skew @ skew
+    return rotation
 
 
 def _perturbed(truth: list[np.ndarray], angle_deg: float, shift_m: float) -> list[np.ndarray]:

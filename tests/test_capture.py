@@ -16,7 +16,7 @@ from kinectd.drivers.base import Capabilities, Driver, DriverError, DriverFrame,
 from kinectd.drivers.replay import ReplayDriver
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 from kinectd.protocol.codec import decode
-from kinectd.protocol.messages import frame_from_envelope
+from kinectd.protocol.messages import FrameMessage, frame_from_envelope
 from kinectd.recording.mcap_file import read_recording
 from kinectd.services.capture import CaptureService
 from kinectd.sim.rig import ring_rig
@@ -186,7 +186,7 @@ def test_capture_process_publishes_the_sim_sensor_and_stops_on_sigterm(tmp_path:
     transport = Transport()
     try:
         sub = transport.subscriber([endpoint], topics=["frame.k1"])
-        frames = []
+        frames: list[FrameMessage] = []
         deadline = time.monotonic() + 60.0
         while len(frames) < 5 and time.monotonic() < deadline:
             parts = sub.recv(timeout_s=1.0)

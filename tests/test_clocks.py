@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -263,8 +264,9 @@ def test_random_clock_is_plausible_and_overridable() -> None:
     ],
 )
 def test_validation_names_the_field(field: str, value: float) -> None:
+    bad: dict[str, Any] = {field: value}
     with pytest.raises(ValueError, match=field):
-        SensorClock(**{field: value})
+        SensorClock(**bad)
 
 
 def test_frame_times_validation() -> None:

@@ -585,8 +585,8 @@ def test_sensor_config_validates_in_code_too() -> None:
             driver=SensorDriver.SIM,
             position_m=(0.0, 1.0, 2.0),
             target_m=(0.0, 1.0, 0.0),
-            world_from_sensor=tuple(map(tuple, np.eye(4))),
-        )  # type: ignore[arg-type]
+            world_from_sensor=tuple(map(tuple, np.eye(4))),  # type: ignore[arg-type]
+        )
     with pytest.raises(ParamError) as info:
         Config(sensors=(*default_sensors(), default_sensors()[1]))
     assert info.value.key == "sensors[4].name"

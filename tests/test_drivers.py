@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator
 from pathlib import Path
 
 import numpy as np
@@ -139,7 +139,7 @@ PERIOD_NS = 33_333_333
 
 def _costly_lap(
     clock: ManualClock, cost_s: Callable[[int], float], count: int = 300
-) -> Iterator[tuple[int, DriverFrame]]:
+) -> Generator[tuple[int, DriverFrame], None, None]:
     """Items one period apart; item k takes ``cost_s(k)`` of the clock to produce (rendering,
     decoding, a stalled host)."""
     for k in range(count):

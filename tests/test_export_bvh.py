@@ -31,7 +31,7 @@ from kinectd.skeleton.topology import KINECT_V1
 with warnings.catch_warnings():
     # bvhio imports PyGLM as "glm", which PyGLM 2.8 flags as deprecated (not our code).
     warnings.simplefilter("ignore", PendingDeprecationWarning)
-    import bvhio
+    import bvhio  # type: ignore[import-untyped]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -78,7 +78,7 @@ def _fk_positions_m(path: Path, frames: int, per_metre: float) -> FloatArray:
 
 def _seen(series: FusedSeries) -> npt.NDArray[np.bool_]:
     """(T, J) joints with a finite position (the others were never seen yet)."""
-    return np.isfinite(series.positions_m).all(axis=-1)
+    return np.asarray(np.isfinite(series.positions_m).all(axis=-1), dtype=np.bool_)
 
 
 def _rebuilt_m(series: FusedSeries, lengths_m: FloatArray) -> FloatArray:

@@ -22,6 +22,7 @@ from kinectd.offline.fuse import FuseRequest, run_fuse
 from kinectd.offline.importers import CSV_COLUMNS as IMPORT_COLUMNS
 from kinectd.offline.importers import load_csv
 from kinectd.offline.simulate import SimulateRequest, run_simulate
+from kinectd.protocol.messages import SkeletonMessage
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 
@@ -48,7 +49,7 @@ def recording(take: tuple[Path, Path]) -> FusedRecording:
     return read_fused(take[1])
 
 
-def _unified(recording: FusedRecording) -> list[tuple[int, object]]:
+def _unified(recording: FusedRecording) -> list[tuple[int, SkeletonMessage]]:
     return sorted(recording.skeletons["unified"].items())
 
 
@@ -108,7 +109,7 @@ def test_csv_rows_reimport_as_one_sensor_with_the_documented_recipe(
     track = read_track(take[1])
     (sensor,) = imported.sensors.values()
     # Frames without a single known joint have no rows, so they are not imported.
-    known = np.isfinite(track.positions_m).all(axis=-1).any(axis=1)
+    known = np.any(np.all(np.isfinite(track.positions_m), axis=-1), axis=1)
     assert len(sensor.times_ns) == int(known.sum())
     np.testing.assert_allclose(sensor.joints_m, track.positions_m[known], atol=1e-6)
     np.testing.assert_allclose(sensor.times_ns * 1e-9, track.times_s[known], atol=1e-6)

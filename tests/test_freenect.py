@@ -206,6 +206,7 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
     from kinectd.protocol.codec import decode
     from kinectd.protocol.messages import (
         CalibrationMessage,
+        FrameMessage,
         frame_from_envelope,
         message_from_envelope,
     )
@@ -256,7 +257,8 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
         text=True,
     )
     try:
-        frames, calibrations = [], []
+        frames: list[FrameMessage] = []
+        calibrations: list[CalibrationMessage] = []
         while len(frames) < n and (parts := sub.recv(timeout_s=5.0)) is not None:
             message = message_from_envelope(decode(parts))
             if isinstance(message, CalibrationMessage):

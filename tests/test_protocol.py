@@ -77,9 +77,9 @@ def test_frame_round_trip_is_exact() -> None:
     assert back.seq == 41
     assert back.device_ts_us == msg.device_ts_us
     np.testing.assert_array_equal(back.joints_m, msg.joints_m)
-    np.testing.assert_array_equal(back.depth_mm, msg.depth_mm)  # type: ignore[arg-type]
-    np.testing.assert_array_equal(back.rgb, msg.rgb)  # type: ignore[arg-type]
-    np.testing.assert_array_equal(back.player_index, msg.player_index)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(back.depth_mm, msg.depth_mm)
+    np.testing.assert_array_equal(back.rgb, msg.rgb)
+    np.testing.assert_array_equal(back.player_index, msg.player_index)
     np.testing.assert_array_equal(
         back.calibration.world_from_sensor, msg.calibration.world_from_sensor
     )

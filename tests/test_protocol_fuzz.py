@@ -13,6 +13,7 @@ import dataclasses
 import math
 import time
 import tracemalloc
+from collections.abc import Callable
 from typing import Any
 
 import msgpack
@@ -296,7 +297,7 @@ WEIRD = st.one_of(
 def _retyped(data: st.DataObject, value: Any) -> Any:
     """The same value as another type: str, None, list, huge, negative or float NaN."""
     number = isinstance(value, int | float)
-    changes = {
+    changes: dict[str, Callable[[], Any]] = {
         "str": lambda: str(value),
         "none": lambda: None,
         "list": lambda: [value],
@@ -333,7 +334,7 @@ def _mutated_descriptors(data: st.DataObject, op: str, descriptors: list[Any]) -
             field = data.draw(st.sampled_from(["name", "dtype", "shape"]))
             garbage = {"name": WEIRD, "dtype": st.sampled_from(DTYPE_GARBAGE) | WEIRD}
             d[field] = data.draw(garbage.get(field, st.sampled_from(SHAPE_GARBAGE) | WEIRD))
-    elif descriptors and data.draw(st.booleans()):
+    elif bool(descriptors) and data.draw(st.booleans()):
         descriptors.pop(data.draw(st.integers(0, len(descriptors) - 1)))
     else:
         extra = {"name": data.draw(st.sampled_from(["joints_m", "x", "rgb"])), "dtype": "|u1"}

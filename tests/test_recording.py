@@ -25,6 +25,7 @@ from kinectd.protocol.messages import (
     encode_skeleton,
     encode_truth,
     message_from_envelope,
+    truth_from_envelope,
 )
 from kinectd.recording import (
     Compression,
@@ -160,9 +161,9 @@ def test_round_trip_is_byte_for_byte_for_every_message_kind(tmp_path: Path) -> N
     stats = ReadStats()
     got = list(read_recording(path, stats=stats))
     assert got == [
-        RecordedMessage("frame.k0", 100, 90, frame),
-        RecordedMessage("truth.k0", 101, 101, truth),
-        RecordedMessage("skeleton.unified", 102, 95, skeleton),
+        RecordedMessage("frame.k0", 100, 90, [*frame]),
+        RecordedMessage("truth.k0", 101, 101, [*truth]),
+        RecordedMessage("skeleton.unified", 102, 95, [*skeleton]),
     ]
     assert stats == ReadStats(messages=3, bad_messages=0, damaged_records=0)
     decoded = message_from_envelope(decode(got[0].parts))
@@ -348,7 +349,7 @@ def test_a_killed_recorder_loses_at_most_its_unfinished_chunk(tmp_path: Path) ->
     assert result.returncode == -9
     stats = ReadStats()
     got = list(read_recording(path, stats=stats))
-    seqs = [message_from_envelope(decode(m.parts)).seq for m in got]
+    seqs = [truth_from_envelope(decode(m.parts)).seq for m in got]
     assert seqs == list(range(len(got)))
     per_chunk = 4096 // len(join_payload(got[0].parts)) + 1
     assert len(got) >= 200 - per_chunk

@@ -44,8 +44,14 @@ def test_registration_agrees_with_opencvs_register_depth() -> None:
     rt_cv = np.eye(4)
     rt_cv[:3, :3] = FLIP @ m[:3, :3] @ FLIP
     rt_cv[:3, 3] = FLIP @ m[:3, 3]
+    no_distortion = np.zeros(5)
     ref = cv2.registerDepth(
-        _k(KINECT_V1_DEPTH), _k(KINECT_V1_RGB), None, rt_cv.astype(np.float32), depth, (640, 480)
+        _k(KINECT_V1_DEPTH),
+        _k(KINECT_V1_RGB),
+        no_distortion,
+        rt_cv.astype(np.float32),
+        depth,
+        (640, 480),
     )
     assert ref.shape == ours.shape
     assert ref.dtype == ours.dtype

@@ -10,17 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from kinectd.fusion.types import SensorCalibration
 from kinectd.offline.prefetch import Prefetch
 from kinectd.sim.body import body_capsules
 from kinectd.sim.clocks import SensorClock
 from kinectd.sim.interference import Interference, interference_mask
 from kinectd.sim.render import Environment, render_depth_labels
 from kinectd.sim.rig import ring_rig
-from kinectd.sim.session import SessionOptions, simulate_session
+from kinectd.sim.session import Capture, SessionOptions, simulate_session
 from kinectd.sim.truth import load_truth
 
 
-def _clean_depths(num_sensors: int) -> tuple[list[np.ndarray], list]:
+def _clean_depths(num_sensors: int) -> tuple[list[np.ndarray], list[SensorCalibration]]:
     rig = ring_rig(num_sensors)
     pose = load_truth("builtin:walk_circle", 0.5).joints_world_m[0]
     capsules = body_capsules(pose)
@@ -54,7 +55,7 @@ def test_interference_rate_follows_drop_prob() -> None:
     assert 0.15 < part.sum() / full.sum() < 0.35
 
 
-def _session(seed: int, seconds: float = 1.0) -> list:
+def _session(seed: int, seconds: float = 1.0) -> list[Capture]:
     track = load_truth("builtin:turn_in_place", seconds)
     rig = ring_rig(3)
     clocks = [SensorClock(phase_s=0.004 * i, drop_prob=0.05, host_latency_s=0.02) for i in range(3)]

@@ -172,7 +172,8 @@ def test_nearest_depth_is_along_the_optical_axis() -> None:
     assert sensor == 0  # k0 at +z, 1.5 m from the first point along its axis
     assert depth == pytest.approx(1.5)
     sensor, depth = nearest_depth_m(rig, [[0.0, 0.9, 2.5]])
-    assert (sensor, depth) == (0, pytest.approx(-0.5))  # behind k0
+    assert sensor == 0
+    assert depth == pytest.approx(-0.5)  # behind k0
 
 
 def _bench() -> ModuleType:

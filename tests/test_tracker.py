@@ -353,7 +353,7 @@ def test_blazepose_finds_the_person_in_a_portrait(
 ) -> None:
     """Public-domain portraits: skimage's astronaut (NASA) and matplotlib's Grace Hopper
     (US Navy); the face box comes from OpenCV's Haar cascade, not from mediapipe."""
-    rgb = skimage_data.astronaut() if photo == "astronaut" else _grace_hopper()
+    rgb = skimage_data.astronaut() if photo == "astronaut" else _grace_hopper()  # type: ignore[no-untyped-call]
     x, y, w, h = _haar_face(rgb)
     found = photo_tracker.landmarks(rgb)
     assert found is not None
@@ -374,7 +374,7 @@ def test_blazepose_finds_the_person_in_a_portrait(
 def test_blazepose_lands_on_the_cameraman(photo_tracker: BlazePoseTracker) -> None:
     """skimage's CC0 cameraman, in profile behind his camera, wears a black coat in a bright
     scene: the landmarks BlazePose sees best land on it."""
-    gray = skimage_data.camera()
+    gray = skimage_data.camera()  # type: ignore[no-untyped-call]
     found = photo_tracker.landmarks(np.repeat(gray[..., None], 3, axis=2))
     assert found is not None
     assert np.median(gray) > 100
