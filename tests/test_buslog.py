@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from pathlib import Path
 
+from handshake import received, wait_subscribed
 from kinectd.clock import ManualClock
 from kinectd.protocol.codec import decode
 from kinectd.services.buslog import BusLogHandler
-from kinectd.transport import Subscriber, Transport
+from kinectd.transport import DEFAULT_HWM, Subscriber, Transport
 
 
-def _received(sub: Subscriber, timeout_s: float = 0.5) -> list[dict[str, object]]:
+def _received(sub: Subscriber, count: int) -> list[dict[str, object]]:
+    # One publisher keeps its order: a message that should not have gone out would come
+    # among these, before the later ones expected.
     out = []
-    while (parts := sub.recv(timeout_s=timeout_s)) is not None:
+    for parts in received(sub, count):
         env = decode(parts)
         assert env.topic == "log.capture.k0"
         out.append(env.header)
@@ -28,9 +30,9 @@ def test_warnings_go_on_the_bus_rate_limited_and_only_from_the_owning_thread(
     transport = Transport()
     logger = logging.getLogger("kinectd.test.buslog")
     try:
-        pub = transport.publisher(f"ipc://{tmp_path}/log")
+        pub = transport.xpublisher(f"ipc://{tmp_path}/log", hwm=DEFAULT_HWM)
         sub = transport.subscriber([f"ipc://{tmp_path}/log"], topics=["log."])
-        time.sleep(0.2)  # the subscription reaches the publisher
+        wait_subscribed(pub, ["log."])
         clock = ManualClock()
         handler = BusLogHandler(pub, "capture.k0", clock, max_per_s=3)
         logger.addHandler(handler)
@@ -41,10 +43,10 @@ def test_warnings_go_on_the_bus_rate_limited_and_only_from_the_owning_thread(
         other.join()
         for i in range(4):
             logger.error("storm %d", i)
-        first = _received(sub)
+        first = _received(sub, 3)
         clock.advance(1.0)
         logger.error("a second later")
-        second = _received(sub)
+        second = _received(sub, 1)
     finally:
         logger.handlers.clear()
         transport.close()

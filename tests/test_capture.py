@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from handshake import received_until_end, wait_subscribed
 from kinectd.clock import ManualClock
 from kinectd.config import Config
 from kinectd.drivers.base import Capabilities, Driver, DriverError, DriverFrame, Pacing
@@ -21,7 +22,7 @@ from kinectd.recording.mcap_file import read_recording
 from kinectd.services.capture import CaptureService
 from kinectd.sim.rig import ring_rig
 from kinectd.sync.offsets import ClockOffsetEstimator
-from kinectd.transport import Transport
+from kinectd.transport import DEFAULT_HWM, Transport
 from sdnotify import datagrams, notify_socket
 
 CAL = ring_rig(1)[0]
@@ -50,16 +51,16 @@ def test_capture_publishes_every_frame_bit_exact_over_zeromq(
     recording: Path, transport: Transport, tmp_path: Path
 ) -> None:
     endpoint = f"ipc://{tmp_path}/k0.ipc"
-    pub = transport.publisher(endpoint)
+    pub = transport.xpublisher(endpoint, hwm=DEFAULT_HWM)
     sub = transport.subscriber([endpoint], topics=["frame.", "status."])
-    time.sleep(0.2)  # let the subscription reach the publisher (ZeroMQ's slow joiner)
+    wait_subscribed(pub, ["frame.", "status."])
     clock = ManualClock()
     service = CaptureService(
         "k0", CAL, lambda: ReplayDriver(recording, "k0", pacing=Pacing.FAST), pub, clock
     )
     service.run(should_stop=lambda: False)  # returns when the recording ends
     frames, statuses = [], 0
-    while (parts := sub.recv(timeout_s=0.5)) is not None:
+    for parts in received_until_end(pub, sub):
         if parts[0].startswith(b"status."):
             statuses += 1
             assert decode(parts).header["skeleton_source"] is True  # the recording has skeletons

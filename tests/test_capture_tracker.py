@@ -19,6 +19,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from handshake import received_until_end, wait_subscribed
 from kinectd.clock import ManualClock
 from kinectd.config import Config, SkeletonSource, load_config
 from kinectd.drivers.base import Driver, DriverError, Pacing
@@ -34,7 +35,7 @@ from kinectd.sim.session import SessionOptions, simulate_session
 from kinectd.sim.truth import load_truth
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
-from kinectd.transport import Transport
+from kinectd.transport import DEFAULT_HWM, Transport
 from nomediapipe import kinectd_without_mediapipe
 
 SENSOR = """
@@ -209,9 +210,9 @@ def _run_in_process(
     recording: Path, transport: Transport, tmp_path: Path, skeleton: SkeletonSource
 ) -> tuple[list[FrameMessage], list[dict[str, Any]]]:
     endpoint = f"ipc://{tmp_path}/k0.ipc"
-    pub = transport.publisher(endpoint)
+    pub = transport.xpublisher(endpoint, hwm=DEFAULT_HWM)
     sub = transport.subscriber([endpoint], topics=["frame.", "status."])
-    time.sleep(0.2)  # ZeroMQ's slow joiner
+    wait_subscribed(pub, ["frame.", "status."])
     cfg = load_config(_config(tmp_path, skeleton.value, driver="replay"))
     service = CaptureService(
         "k0",
@@ -223,7 +224,7 @@ def _run_in_process(
     )
     service.run(should_stop=lambda: False)
     frames, statuses = [], []
-    while (parts := sub.recv(timeout_s=0.5)) is not None:
+    for parts in received_until_end(pub, sub):
         if parts[0].startswith(b"status."):
             statuses.append(decode(parts).header)
         else:

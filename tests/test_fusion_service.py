@@ -17,6 +17,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from handshake import DEADLINE_S, wait_subscribed, wait_until
 from kinectd.client import ControlError, Controller, Subscriber
 from kinectd.clock import ManualClock
 from kinectd.config import Config
@@ -25,11 +26,16 @@ from kinectd.fusion.params import FacingDetector, FusionParams
 from kinectd.fusion.types import SkeletonFlag
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 from kinectd.protocol.codec import decode, encode
-from kinectd.protocol.messages import FrameMessage, encode_frame, frame_from_envelope
+from kinectd.protocol.messages import (
+    FrameMessage,
+    SkeletonMessage,
+    encode_frame,
+    frame_from_envelope,
+)
 from kinectd.recording.mcap_file import read_recording
 from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
 from kinectd.systemd import Notifier
-from kinectd.transport import CurveKeys, Publisher, Transport, generate_keys
+from kinectd.transport import DEFAULT_HWM, CurveKeys, Publisher, Transport, generate_keys
 from sdnotify import datagrams, notify_socket
 
 SENSORS = ("k0", "k1", "k2", "k3")
@@ -63,7 +69,7 @@ class Rig:
 
 def _rig(transport: Transport, tmp_path: Path, *, hwm: int = 30) -> Rig:
     clock = ManualClock(start_ns=10**12)
-    frames_out = transport.publisher(f"ipc://{tmp_path}/frames")
+    frames_out = transport.xpublisher(f"ipc://{tmp_path}/frames", hwm=DEFAULT_HWM)
     inbox = transport.subscriber([f"ipc://{tmp_path}/frames"], topics=["frame."])
     outbox = transport.xpublisher(f"ipc://{tmp_path}/skeletons", hwm=hwm)
     control = transport.replier(f"ipc://{tmp_path}/control")
@@ -79,15 +85,20 @@ def _rig(transport: Transport, tmp_path: Path, *, hwm: int = 30) -> Rig:
         control=control,
     )
     skeletons = Subscriber(f"ipc://{tmp_path}/skeletons", transport=transport)
-    _settle(service)
+    wait_subscribed(frames_out, ["frame."])
+    _await_subscribers(service, 1)
     return Rig(service, clock, frames_out, skeletons, f"ipc://{tmp_path}/control")
 
 
-def _settle(service: FusionService, seconds: float = 0.3) -> None:
-    """Let subscriptions reach the publishers (ZeroMQ's slow joiner), serving the loop."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+def _await_subscribers(service: FusionService, count: int) -> None:
+    """Serve the loop until ``count`` subscriptions to the skeletons have reached the worker
+    (ZeroMQ's slow joiner)."""
+
+    def joined() -> bool:
         service.step()
+        return service.subscriptions >= count
+
+    wait_until(joined, f"{count} subscriptions to the skeletons", poll_s=0.0)
 
 
 def _send_set(rig: Rig, frames: list[FrameMessage], k: int) -> None:
@@ -100,7 +111,7 @@ def _send_set(rig: Rig, frames: list[FrameMessage], k: int) -> None:
     rig.clock.advance((base_ns + 5_000_000 - rig.clock.monotonic_ns()) / 1e9)
 
 
-def _serve_until(rig: Rig, done: Any, timeout_s: float = 10.0) -> None:
+def _serve_until(rig: Rig, done: Any, timeout_s: float = DEADLINE_S) -> None:
     end = time.monotonic() + timeout_s
     while not done() and time.monotonic() < end:
         rig.service.step()
@@ -114,9 +125,10 @@ def test_complete_frame_sets_are_fused_and_published(
     for k in range(n):
         _send_set(rig, frame_sets[k], k)
         _serve_until(rig, lambda k=k: rig.service.sets_fused > k)
-    received = []
-    while (m := rig.skeletons.receive(timeout_s=0.5)) is not None:
+    received: list[SkeletonMessage] = []
+    while len(received) < n and (m := rig.skeletons.receive(timeout_s=DEADLINE_S)) is not None:
         received.append(m)
+    assert rig.skeletons.receive(timeout_s=0.5) is None  # and nothing more
     assert [m.seq for m in received] == list(range(n))
     first = received[0]
     assert [f.sensor for f in first.fused] == list(SENSORS)
@@ -218,7 +230,7 @@ def test_a_stalled_subscriber_loses_skeletons_and_nobody_waits(
     stalled = transport.subscriber(
         [f"ipc://{tmp_path}/skeletons"], topics=["skeleton.unified"], hwm=5
     )
-    _settle(rig.service)
+    _await_subscribers(rig.service, 2)
     n = 300  # far more than the queues and the kernel's socket buffers hold
     live = []
     for k in range(n):
@@ -226,10 +238,10 @@ def test_a_stalled_subscriber_loses_skeletons_and_nobody_waits(
         _serve_until(rig, lambda k=k: rig.service.sets_fused > k)
         while (m := rig.skeletons.receive(timeout_s=0.0)) is not None:  # a reader keeping up
             live.append(m.seq)
-    while (m := rig.skeletons.receive(timeout_s=0.2)) is not None:
+    while len(live) < n and (m := rig.skeletons.receive(timeout_s=DEADLINE_S)) is not None:
         live.append(m.seq)
     late = []
-    while (parts := stalled.recv(timeout_s=0.2)) is not None:  # reads only now
+    while (parts := stalled.recv(timeout_s=1.0)) is not None:  # reads only now
         late.append(decode(parts).header["seq"])
     assert rig.service.sets_fused == n  # the pipeline never waited for the stalled one
     assert live == list(range(n))
@@ -264,12 +276,17 @@ def test_curve_refuses_a_subscriber_whose_key_is_not_authorised(tmp_path: Path) 
             for name, t in (("engine", engine), ("intruder", intruder), ("plain", plain))
         }
         got: dict[str, int] = dict.fromkeys(subs, 0)
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end:
+
+        def engine_served() -> bool:
+            # All three connected at once: by the time the authorised one has had its
+            # messages, the others' handshakes have run too.
             pub.send(encode("status.test", {"n": 1}))
             for name, sub in subs.items():
                 while sub.recv(timeout_s=0.01) is not None:
                     got[name] += 1
+            return got["engine"] > 10
+
+        wait_until(engine_served, "messages to the authorised subscriber", poll_s=0.0)
         assert got["engine"] > 10
         assert got["intruder"] == 0  # a wrong key: the handshake fails, nothing arrives
         assert got["plain"] == 0  # no CURVE at all: nothing either
@@ -308,8 +325,15 @@ def test_systemd_watchdog_is_fed_only_while_the_worker_is_healthy(
         notifier=Notifier(path),
     )
     rig.service = service
-    _settle(service)
-    idle = "\n".join(datagrams(sock))
+    notified: list[str] = []
+
+    def idle_reported() -> bool:
+        service.step()
+        notified.extend(datagrams(sock))
+        return any("WATCHDOG=1" in d for d in notified) and any("STATUS=" in d for d in notified)
+
+    wait_until(idle_reported, "the idle worker's WATCHDOG and STATUS", poll_s=0.0)
+    idle = "\n".join(notified)
     assert "WATCHDOG=1" in idle  # no frames yet: idle, healthy (the captures' units act)
     assert "STATUS=fusion: 0/4 sensors" in idle
     for k in range(5):

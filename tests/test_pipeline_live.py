@@ -195,7 +195,8 @@ def test_record_start_and_stop_through_the_control_socket(
         ctl = Controller(cfg.service.control_endpoint, transport=transport)
         assert ctl.command(f"record start {out}")["recording"] == str(out)
         assert ctl.command("status")["status"]["recording"] == str(out)
-        time.sleep(3.0)
+        # Record while the pipeline delivers 90 skeletons (3 s at 30/s, longer when loaded).
+        assert len(_skeletons(cfg.service.skeleton_endpoint, 90)) == 90
         assert ctl.command("record stop")["recorded"] == str(out)
     finally:
         transport.close()

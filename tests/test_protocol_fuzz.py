@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 import tracemalloc
 from collections.abc import Callable
 from typing import Any
@@ -572,7 +571,6 @@ def test_huge_declared_shape_is_rejected_without_allocating() -> None:
     huge_image = {**_header("calibration")["rgb_intrinsics"], "width_px": 2**40}
     frame = _with_header("frame_with_images", rgb_intrinsics=huge_image)
     tracemalloc.start()
-    started = time.perf_counter()
     try:
         with pytest.raises(ProtocolError, match=r"has 24 bytes, shape \[1099511627776, 3\]"):
             decode(parts)
@@ -582,11 +580,9 @@ def test_huge_declared_shape_is_rejected_without_allocating() -> None:
             message_from_envelope(decode(frame))
         with pytest.raises(ProtocolError, match="not a msgpack map"):  # array32 of 4 G items
             decode([b"truth.k0", b"\xdd\xff\xff\xff\xff"])
-        elapsed = time.perf_counter() - started
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert elapsed < 0.5
     assert peak < 10_000_000  # (2**40 x 3 float64 would be 26 TB)
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from handshake import received
 from kinectd.drivers.base import DriverError
 from kinectd.drivers.freenect import fakenect_library
 from kinectd.protocol.codec import decode
@@ -118,27 +119,28 @@ def test_run_restarts_a_capture_that_fakenect_kills_while_the_other_publishes(
     assert text.count("capture.k0: started") == 1
     assert text.count("capture.kin: exit code 1") >= 2, text
     assert "exit code 1" in text
-    assert not _wait_gone(_child_pids(text), timeout_s=5.0)  # no orphans
+    assert not _wait_gone(_child_pids(text), timeout_s=30.0)  # no orphans
 
 
 @needs_fakenect
 def test_children_end_when_the_supervisor_is_killed(tmp_path: Path) -> None:
-    cfg, dump, _ = _setup(tmp_path)
+    cfg, dump, endpoint = _setup(tmp_path)
     log_path = tmp_path / "run.log"
+    transport = Transport()
+    sub = transport.subscriber([endpoint], topics=["frame.k0"])
     proc = _start(cfg, dump, log_path)
     try:
-        deadline = time.monotonic() + 60.0
-        while "capture.k0: started" not in log_path.read_text() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        time.sleep(2.0)  # let the capture processes reach die_with_parent
+        # k0 publishes only after die_with_parent: its first frame says it is armed.
+        assert received(sub, 1, timeout_s=60.0)
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     finally:
+        transport.close()
         if proc.poll() is None:
             proc.kill()
     pids = _child_pids(log_path.read_text())
     assert pids
-    assert not _wait_gone(pids, timeout_s=10.0)
+    assert not _wait_gone(pids, timeout_s=30.0)
 
 
 def test_run_starts_a_capture_child_per_sensor_and_the_fusion_worker() -> None:

@@ -428,7 +428,7 @@ def test_live_view_logs_what_a_real_fusion_worker_publishes(
         while service.subscriptions < 2 and time.monotonic() < deadline:
             service.step()
         assert service.subscriptions >= 2, "the viewer never subscribed"
-        fused = _publish_for(service, clock, pubs, live_sets, skeletons, seconds=5.0)
+        fused = _publish(service, clock, pubs, live_sets, skeletons, count=150)
     finally:
         viewer.send_signal(signal.SIGINT)  # Ctrl-C
         stdout, stderr = viewer.communicate(timeout=30)
@@ -453,21 +453,20 @@ def test_live_view_logs_what_a_real_fusion_worker_publishes(
     assert len(_column(rows["/world/unified/joints"], "Points3D:positions")) == logged
 
 
-def _publish_for(
+def _publish(
     service: FusionService,
     clock: ManualClock,
     pubs: list[Any],
     sets: list[list[FrameMessage]],
     skeletons: Subscriber,
-    seconds: float,
+    count: int,
 ) -> dict[int, set[str]]:
-    """Send frame sets at ~30 Hz (looping the take) for ``seconds``, the fusion worker
-    fusing each; the sensors of each skeleton it published, by seq."""
+    """Send ``count`` frame sets (looping the take; 20 ms apart or slower, as the machine
+    allows), the fusion worker fusing each; the sensors of each skeleton it published, by
+    seq. A count, not a duration: a loaded machine sends as many, later."""
     period_ns = 33_333_333
     fused: dict[int, set[str]] = {}
-    end = time.monotonic() + seconds
-    k = 0
-    while time.monotonic() < end:
+    for k in range(count):
         base_ns = 10**12 + k * period_ns
         for i, (pub, frame) in enumerate(zip(pubs, sets[k % len(sets)], strict=True)):
             stamped = dataclasses.replace(frame, host_ts_ns=base_ns + i * 1_000_000, seq=k)
@@ -476,7 +475,6 @@ def _publish_for(
         wait_end = time.monotonic() + 1.0
         while service.sets_fused <= k and time.monotonic() < wait_end:
             service.step()
-        k += 1
         while (msg := skeletons.receive(timeout_s=0.02)) is not None:
             fused[msg.seq] = {f.sensor for f in msg.fused}
     return fused
