@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import signal
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from handshake import received_until_end, wait_subscribed
+from handshake import received, received_until_end, wait_subscribed, wait_until
 from kinectd.clock import ManualClock
 from kinectd.config import Config
 from kinectd.drivers.base import Capabilities, Driver, DriverError, DriverFrame, Pacing
@@ -224,29 +225,29 @@ def test_record_writes_what_a_running_capture_publishes(tmp_path: Path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
+    record = subprocess.Popen(
+        [sys.executable, "-m", "kinectd", "record", "--out", str(out), "--endpoint", endpoint],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    transport = Transport()
     try:
-        record = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "kinectd",
-                "record",
-                "--out",
-                str(out),
-                "--endpoint",
-                endpoint,
-                "--seconds",
-                "3",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
-        )
+        # The recorder opens its file once its subscriber is connected; record until a
+        # subscriber of our own, joined after it, has had 30 frames (1 s at 30 fps, more
+        # on a loaded machine), however long the capture's start takes.
+        wait_until(out.exists, "the recorder's file", timeout_s=60.0)
+        sub = transport.subscriber([endpoint], topics=["frame.k0"])
+        received(sub, 30, timeout_s=120.0)
+        record.send_signal(signal.SIGTERM)
+        _, record_stderr = record.communicate(timeout=30)
     finally:
+        transport.close()
+        if record.poll() is None:
+            record.kill()
+            record.communicate(timeout=20)
         capture.terminate()
         capture.communicate(timeout=20)
-    assert record.returncode == 0, record.stderr
+    assert record.returncode == 0, record_stderr
     frames = [
         frame_from_envelope(decode(r.parts)) for r in read_recording(out, topics=["frame.k0"])
     ]

@@ -125,7 +125,7 @@ def test_session_rejects_mismatched_inputs() -> None:
 
 
 def test_load_truth_names_bad_specs(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match=r"builtin:moonwalk.*walk_circle"):
+    with pytest.raises(ValueError, match=r"walk_circle.*builtin:moonwalk"):
         load_truth("builtin:moonwalk", 1.0)
     with pytest.raises(ValueError, match=r"\.bvh"):
         load_truth(str(tmp_path / "motion.txt"), 1.0)

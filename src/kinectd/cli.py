@@ -791,7 +791,7 @@ def _export(args: argparse.Namespace) -> int:
             "kinectd export: no output given; expected one or more of %s",
             ", ".join(f"--{f} OUT.{f}" for f in _EXPORT_OUTPUTS),
         )
-        return 2
+        return 1
     _check_table_outputs(args)
     if args.bvh is not None:
         _export_bvh(args)
