@@ -8,13 +8,14 @@ import importlib
 import pkgutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 import kinectd
 from kinectd import cli
-from kinectd.calibration.icp import IcpError
+from kinectd.calibration.icp import IcpError, IcpParams
 from kinectd.calibration.skeleton import CalibrationError
 from kinectd.client import ControlError
 from kinectd.config import ConfigError
@@ -26,14 +27,17 @@ from kinectd.offline.actor import ActorCalibrationError
 from kinectd.offline.export_tables import ExportError
 from kinectd.offline.importers import TakeImportError
 from kinectd.offline.simulate import SimulateRequest
-from kinectd.offline.track import TrackError
+from kinectd.offline.track import TrackError, TrackRequest
+from kinectd.offline.tune import weight_grid
 from kinectd.protocol.codec import ProtocolError
 from kinectd.recording.mcap_file import RecordingError
 from kinectd.sim.bvh import BvhError
+from kinectd.sim.truth import load_truth
 from kinectd.tracking.blazepose import TrackerUnavailableError
 from kinectd.transport import CurveKeyError, TransportError
 from kinectd.validation import ParamError
 from kinectd.viewer.rerun_log import ViewerUnavailableError
+from kinectd.viewer.scene import SceneParams
 
 # Each error class and the builtin base that code catching it before the root relied on.
 _BUILTIN_BASES: list[tuple[type[Exception], type[Exception]]] = [
@@ -87,9 +91,27 @@ def test_area_subclasses_are_caught_by_their_area() -> None:
     assert issubclass(ActorCalibrationError, CalibrationError)
 
 
-def test_bad_options_of_library_requests_are_param_errors() -> None:
-    with pytest.raises(ParamError, match=r"^sensors: expected a whole number >= 1, got 0$"):
-        SimulateRequest(motion="builtin:walk", out=Path("x.mcap"), sensors=0)
+@pytest.mark.parametrize(
+    ("build", "message"),
+    [
+        (
+            lambda: SimulateRequest(motion="builtin:walk", out=Path("x.mcap"), sensors=0),
+            r"^sensors: expected a whole number >= 1, got 0$",
+        ),
+        (lambda: TrackRequest(Path("a.mcap"), Path("b.mcap"), every=0), r"^every: expected"),
+        (lambda: SceneParams(step_px=0), r"^step_px: expected an integer >= 1, got 0$"),
+        (lambda: IcpParams(max_distance_m=0.0), r"^max_distance_m: expected a number > 0"),
+        (lambda: weight_grid(0.3), r"^step: expected 1/n for an integer n >= 1, got 0.3$"),
+        (lambda: load_truth("builtin:moonwalk", 1.0), r"^motion: expected one of builtin:"),
+        (lambda: load_truth("take.txt", 1.0), r"^motion: expected builtin:NAME or a \.bvh"),
+    ],
+    ids=["simulate", "track", "view", "icp", "tune", "builtin", "motion-file"],
+)
+def test_bad_options_of_library_requests_are_param_errors(
+    build: Callable[[], object], message: str
+) -> None:
+    with pytest.raises(ParamError, match=message):
+        build()
 
 
 def _kinectd(*argv: str, cwd: Path) -> subprocess.CompletedProcess[str]:

@@ -35,6 +35,7 @@ from scipy.spatial import cKDTree
 
 from kinectd.calibration.skeleton import CalibrationError
 from kinectd.geometry.camera import is_rigid, transform_points
+from kinectd.validation import ParamError
 
 log = logging.getLogger(__name__)
 
@@ -78,13 +79,13 @@ class IcpParams:
         positive = ("max_distance_m", "voxel_m", "normal_radius_m")
         for name in positive:
             if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)}")
+                raise ParamError(name, "a number > 0", getattr(self, name))
         if not self.coarse_factors or min(self.coarse_factors) <= 0.0:
-            raise ValueError(
-                f"coarse_factors: expected positive factors, got {self.coarse_factors}"
-            )
+            raise ParamError("coarse_factors", "positive factors", self.coarse_factors)
         if self.rounds < 1 or self.max_iterations < 1:
-            raise ValueError("rounds and max_iterations: must be >= 1")
+            raise ParamError(
+                "rounds and max_iterations", "integers >= 1", (self.rounds, self.max_iterations)
+            )
 
 
 @dataclass(frozen=True)
