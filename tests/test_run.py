@@ -179,7 +179,10 @@ def test_run_starts_a_capture_child_per_sensor_and_the_fusion_worker() -> None:
         "/d",
     )
     assert "--fakenect" not in children[0].argv
-    with pytest.raises(ValueError, match=r"--fakenect k9=\.\.\.: no such sensor"):
+    from kinectd.validation import ParamError
+
+    expected = r"^--fakenect: expected SENSOR=DUMP for a sensor of the config \(k0, k1, k2, k3\)"
+    with pytest.raises(ParamError, match=expected + ", got 'k9'$"):
         pipeline_children(Config(), RunOptions(fakenect_dumps={"k9": Path("/d")}), 1)
 
 
