@@ -4,24 +4,26 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import signal
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from handshake import received, received_until_end, wait_subscribed, wait_until
 from kinectd.clock import ManualClock
 from kinectd.config import Config
 from kinectd.drivers.base import Capabilities, Driver, DriverError, DriverFrame, Pacing
 from kinectd.drivers.replay import ReplayDriver
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 from kinectd.protocol.codec import decode
-from kinectd.protocol.messages import frame_from_envelope
+from kinectd.protocol.messages import FrameMessage, frame_from_envelope
 from kinectd.recording.mcap_file import read_recording
 from kinectd.services.capture import CaptureService
 from kinectd.sim.rig import ring_rig
 from kinectd.sync.offsets import ClockOffsetEstimator
-from kinectd.transport import Transport
+from kinectd.transport import DEFAULT_HWM, Transport
 from sdnotify import datagrams, notify_socket
 
 CAL = ring_rig(1)[0]
@@ -50,16 +52,16 @@ def test_capture_publishes_every_frame_bit_exact_over_zeromq(
     recording: Path, transport: Transport, tmp_path: Path
 ) -> None:
     endpoint = f"ipc://{tmp_path}/k0.ipc"
-    pub = transport.publisher(endpoint)
+    pub = transport.xpublisher(endpoint, hwm=DEFAULT_HWM)
     sub = transport.subscriber([endpoint], topics=["frame.", "status."])
-    time.sleep(0.2)  # let the subscription reach the publisher (ZeroMQ's slow joiner)
+    wait_subscribed(pub, ["frame.", "status."])
     clock = ManualClock()
     service = CaptureService(
         "k0", CAL, lambda: ReplayDriver(recording, "k0", pacing=Pacing.FAST), pub, clock
     )
     service.run(should_stop=lambda: False)  # returns when the recording ends
     frames, statuses = [], 0
-    while (parts := sub.recv(timeout_s=0.5)) is not None:
+    for parts in received_until_end(pub, sub):
         if parts[0].startswith(b"status."):
             statuses += 1
             assert decode(parts).header["skeleton_source"] is True  # the recording has skeletons
@@ -186,7 +188,7 @@ def test_capture_process_publishes_the_sim_sensor_and_stops_on_sigterm(tmp_path:
     transport = Transport()
     try:
         sub = transport.subscriber([endpoint], topics=["frame.k1"])
-        frames = []
+        frames: list[FrameMessage] = []
         deadline = time.monotonic() + 60.0
         while len(frames) < 5 and time.monotonic() < deadline:
             parts = sub.recv(timeout_s=1.0)
@@ -223,29 +225,29 @@ def test_record_writes_what_a_running_capture_publishes(tmp_path: Path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
+    record = subprocess.Popen(
+        [sys.executable, "-m", "kinectd", "record", "--out", str(out), "--endpoint", endpoint],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    transport = Transport()
     try:
-        record = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "kinectd",
-                "record",
-                "--out",
-                str(out),
-                "--endpoint",
-                endpoint,
-                "--seconds",
-                "3",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
-        )
+        # The recorder opens its file once its subscriber is connected; record until a
+        # subscriber of our own, joined after it, has had 30 frames (1 s at 30 fps, more
+        # on a loaded machine), however long the capture's start takes.
+        wait_until(out.exists, "the recorder's file", timeout_s=60.0)
+        sub = transport.subscriber([endpoint], topics=["frame.k0"])
+        received(sub, 30, timeout_s=120.0)
+        record.send_signal(signal.SIGTERM)
+        _, record_stderr = record.communicate(timeout=30)
     finally:
+        transport.close()
+        if record.poll() is None:
+            record.kill()
+            record.communicate(timeout=20)
         capture.terminate()
         capture.communicate(timeout=20)
-    assert record.returncode == 0, record.stderr
+    assert record.returncode == 0, record_stderr
     frames = [
         frame_from_envelope(decode(r.parts)) for r in read_recording(out, topics=["frame.k0"])
     ]

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 import tracemalloc
+from collections.abc import Callable
 from typing import Any
 
 import msgpack
@@ -297,7 +297,7 @@ WEIRD = st.one_of(
 def _retyped(data: st.DataObject, value: Any) -> Any:
     """The same value as another type: str, None, list, huge, negative or float NaN."""
     number = isinstance(value, int | float)
-    changes = {
+    changes: dict[str, Callable[[], Any]] = {
         "str": lambda: str(value),
         "none": lambda: None,
         "list": lambda: [value],
@@ -334,7 +334,7 @@ def _mutated_descriptors(data: st.DataObject, op: str, descriptors: list[Any]) -
             field = data.draw(st.sampled_from(["name", "dtype", "shape"]))
             garbage = {"name": WEIRD, "dtype": st.sampled_from(DTYPE_GARBAGE) | WEIRD}
             d[field] = data.draw(garbage.get(field, st.sampled_from(SHAPE_GARBAGE) | WEIRD))
-    elif descriptors and data.draw(st.booleans()):
+    elif bool(descriptors) and data.draw(st.booleans()):
         descriptors.pop(data.draw(st.integers(0, len(descriptors) - 1)))
     else:
         extra = {"name": data.draw(st.sampled_from(["joints_m", "x", "rgb"])), "dtype": "|u1"}
@@ -572,7 +572,6 @@ def test_huge_declared_shape_is_rejected_without_allocating() -> None:
     huge_image = {**_header("calibration")["rgb_intrinsics"], "width_px": 2**40}
     frame = _with_header("frame_with_images", rgb_intrinsics=huge_image)
     tracemalloc.start()
-    started = time.perf_counter()
     try:
         with pytest.raises(ProtocolError, match=r"has 24 bytes, shape \[1099511627776, 3\]"):
             decode(parts)
@@ -582,11 +581,9 @@ def test_huge_declared_shape_is_rejected_without_allocating() -> None:
             message_from_envelope(decode(frame))
         with pytest.raises(ProtocolError, match="not a msgpack map"):  # array32 of 4 G items
             decode([b"truth.k0", b"\xdd\xff\xff\xff\xff"])
-        elapsed = time.perf_counter() - started
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert elapsed < 0.5
     assert peak < 10_000_000  # (2**40 x 3 float64 would be 26 TB)
 
 

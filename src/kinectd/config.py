@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kinectd.endpoints import BindAddress, EndpointError, bind_address, clash
+from kinectd.errors import KinectdError
 from kinectd.fusion.params import FusionParams
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.camera import (
@@ -86,7 +87,7 @@ class _Nothing:
 NOTHING: Final = _Nothing()
 
 
-class ConfigError(ValueError):
+class ConfigError(KinectdError, ValueError):
     """A configuration problem, located by file and dotted key.
 
     Attributes:

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Final
 
+from kinectd.errors import KinectdError
+
 
 class EndpointKind(Enum):
     TCP = "tcp"
@@ -36,7 +38,7 @@ _WILDCARDS: Final = frozenset({"*", "0.0.0.0", "::", "[::]"})
 _EPHEMERAL_PORTS: Final = frozenset({"*", "!", "0"})
 
 
-class EndpointError(ValueError):
+class EndpointError(KinectdError, ValueError):
     """An endpoint string that is not ``tcp://host:port``, ``ipc://path`` or ``inproc://name``."""
 
 

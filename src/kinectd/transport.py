@@ -27,6 +27,7 @@ import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 
 from kinectd.endpoints import EndpointError, reachable_from_other_hosts
+from kinectd.errors import KinectdError
 from kinectd.protocol.codec import Part
 
 log = logging.getLogger(__name__)
@@ -46,7 +47,7 @@ PLAIN_TEXT_CONNECT_WARNING = (
 )
 
 
-class TransportError(RuntimeError):
+class TransportError(KinectdError, RuntimeError):
     """A socket operation failed (e.g. sending on a closed socket)."""
 
 
@@ -60,7 +61,7 @@ class BindError(TransportError):
         super().__init__(f"cannot bind {endpoint}: {reason}")
 
 
-class CurveKeyError(ValueError):
+class CurveKeyError(TransportError, ValueError):
     """A CURVE key file is missing or malformed (names the file)."""
 
 

@@ -301,7 +301,7 @@ def evaluate(path: Path) -> tuple[dict[str, Any], Aligned]:
     fused = read_fused(path)
     if UNIFIED not in fused.skeletons:
         raise RecordingError(
-            f"{path}: no skeleton.unified messages: is this the output of kinectd fuse?"
+            f"{path}: no skeleton.unified messages; expected the output of kinectd fuse"
         )
     aligned = align(fused)
     report = build_report(
