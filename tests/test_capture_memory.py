@@ -91,7 +91,9 @@ def test_a_stalled_subscriber_pins_at_most_capture_hwm_frames(tmp_path: Path) ->
     # I/O threads (one each side: 7 in all here); every later frame was dropped for it.
     # ZeroMQ's usual HWM of 100 kept 99 of them.
     assert 0 < len(queued) <= CAPTURE_HWM + 5, queued
-    assert queued == list(range(len(queued)))  # the oldest ones, in order
+    # In order, and mostly the oldest: which few of the later ones ZeroMQ's I/O thread still
+    # slips into a freed place is its own timing (a loaded machine saw 0, 1, 2, 4, 5, ...).
+    assert queued == sorted(set(queued)), queued
     # 150 frames went out: ~10 MB stayed pinned here (7 frames), 151 MB with an HWM of 100.
     # Generous: 20 frames.
     assert pinned < 20 * FRAME_BYTES, pinned / 1e6
