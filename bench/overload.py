@@ -3,8 +3,9 @@
 Starts the pipeline as bench/soak.py does (``kinectd run``, --sensors sensors replaying a
 simulated take, free loopback ports), subscribes to ``skeleton.unified`` and
 ``status.fusion``, and runs three phases: --steady-s of steady state, then --hog-s with
-``os.cpu_count()`` x --hogs-per-core busy-loop processes (plain ``python`` spinning, nice 0
-like the pipeline; each also ends itself after --hog-s plus a margin, and the bench SIGKILLs
+``os.cpu_count()`` x --hogs-per-core busy-loop processes (plain ``python`` spinning at
+--hog-nice, -10 by default: at nice 0 the pipeline's sleeping processes win the scheduler
+and keep 30/s, measured; each also ends itself after --hog-s plus a margin, and the bench SIGKILLs
 their process group at the end of the phase whatever happens), then --recover-s of
 recovery. Per second of receive time it prints skeletons/s, end-to-end latency p50 (arrival
 here minus the host stamp of the newest capture fused), and what status.fusion said that
@@ -58,10 +59,12 @@ HOG_MARGIN_S = 5.0  # a hog outlives its phase by at most this, even if the benc
 
 
 @contextlib.contextmanager
-def cpu_hog(processes: int, seconds: float) -> Iterator[list[int]]:
-    """``processes`` busy loops in one new process group, SIGKILLed on leaving the block."""
+def cpu_hog(processes: int, seconds: float, nice: int = 0) -> Iterator[list[int]]:
+    """``processes`` busy loops at ``nice`` in one new process group, SIGKILLed on leaving
+    the block (a negative ``nice`` needs root)."""
     code = (
-        "import time\n"
+        "import os, time\n"
+        f"os.setpriority(os.PRIO_PROCESS, 0, {nice})\n"
         f"end = time.monotonic() + {seconds + HOG_MARGIN_S}\n"
         "while time.monotonic() < end:\n"
         "    pass\n"
@@ -146,10 +149,14 @@ class Phases:
 def _run(args: argparse.Namespace, probe: BusProbe, pipeline: Pipeline) -> tuple[Timeline, Phases]:
     timeline = Timeline(start_ns=time.monotonic_ns())
     t0 = timeline.start_ns / 1e9
+    # The probe (a subscriber like a game engine) is to measure the pipeline, not its own
+    # starvation: above the hogs, once the pipeline's processes have started at nice 0.
+    if args.probe_nice is not None:
+        os.setpriority(os.PRIO_PROCESS, 0, args.probe_nice)
     _read_until(probe, pipeline, timeline, time.monotonic() + args.steady_s)
     hog_start = time.monotonic()
     processes = (os.cpu_count() or 1) * args.hogs_per_core
-    with cpu_hog(processes, args.hog_s):
+    with cpu_hog(processes, args.hog_s, args.hog_nice):
         _read_until(probe, pipeline, timeline, hog_start + args.hog_s)
     hog_end = time.monotonic()
     _read_until(probe, pipeline, timeline, hog_end + args.recover_s)
@@ -217,7 +224,8 @@ def _table(timeline: Timeline, phases: Phases) -> list[dict[str, Any]]:
 def _print(rows: list[dict[str, Any]], report: dict[str, Any]) -> None:
     print(
         f"{report['cores']} cores, {report['sensors']} sensors ({report['driver']}), hog: "
-        f"{report['hog_processes']} busy loops for {report['hog_s']:g} s"
+        f"{report['hog_processes']} busy loops at nice {report['hog_nice']} "
+        f"for {report['hog_s']:g} s"
     )
     print(f"{'t s':>4} {'phase':<8} {'skel/s':>6} {'lat p50 ms':>10} {'healthy':>8}  reasons")
     for r in rows:
@@ -261,6 +269,8 @@ def _overload(args: argparse.Namespace, folder: Path) -> dict[str, Any]:
         "sensors": args.sensors,
         "driver": args.driver.value,
         "hog_processes": (os.cpu_count() or 1) * args.hogs_per_core,
+        "hog_nice": args.hog_nice,
+        "probe_nice": args.probe_nice,
         "hog_s": round(phases.hog_end_s - phases.hog_start_s, 2),
         "hog_start_s": round(phases.hog_start_s, 2),
         "hog_end_s": round(phases.hog_end_s, 2),
@@ -279,6 +289,16 @@ def main() -> int:
     p.add_argument("--recover-s", type=float, default=15.0)
     p.add_argument("--hogs-per-core", type=int, default=2)
     p.add_argument("--health-grace-s", type=float, default=3.0)
+    # At nice 0 the pipeline's processes, which sleep between frames, win the scheduler
+    # against busy loops and keep 30/s (healthy, truthfully); a hog at a higher priority
+    # (another job of the studio's machine) is what takes the CPU away from them.
+    p.add_argument("--hog-nice", type=int, default=-10, help="the hogs' nice (root for < 0)")
+    p.add_argument(
+        "--probe-nice",
+        type=int,
+        default=-15 if os.geteuid() == 0 else None,
+        help="this bench's own nice once the pipeline runs (default -15 as root, else unchanged)",
+    )
     p.add_argument("--sensors", type=int, default=4)
     p.add_argument("--driver", type=RigDriver, choices=list(RigDriver), default=RigDriver.REPLAY)
     p.add_argument("--take-s", type=float, default=10.0, help="replay: the take's length")

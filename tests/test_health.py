@@ -182,6 +182,24 @@ def test_latency_p99_over_the_budget() -> None:
     assert report.feeds_watchdog
 
 
+def test_a_loop_held_up_past_the_bound_is_named_and_clears_a_window_later() -> None:
+    """Starved of CPU, the worker keeps its rate while every set waits: the held-up loop
+    is the reason (the machine's load: the watchdog stays fed)."""
+    pipeline = Pipeline()
+    assert pipeline.run(4.0).healthy
+    pipeline.monitor.loop_step(pipeline.now_ns, 150_000_000)  # under the 200 ms bound
+    assert pipeline.monitor.report(pipeline.now_ns).healthy
+    pipeline.monitor.loop_step(pipeline.now_ns, 340_000_000)
+    report = pipeline.monitor.report(pipeline.now_ns)
+    assert _texts(report) == [
+        "the worker's loop was held up 340 ms (CPU starved, or a slow step; over 200 ms)"
+    ]
+    assert report.reasons[0].fault is Fault.INPUT
+    assert report.feeds_watchdog
+    assert report.to_json()["max_loop_stall_ms"] == 340.0
+    assert pipeline.run(WINDOW_S + 0.5).healthy
+
+
 def test_a_joint_moving_faster_than_the_bound_is_an_output_jump() -> None:
     pipeline = Pipeline(max_joint_speed_m_s=20.0)
     assert pipeline.run(4.0).healthy

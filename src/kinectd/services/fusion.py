@@ -189,7 +189,9 @@ class FusionService:
 
     def step(self) -> None:
         """One wait and whatever became due: messages, matcher deadlines, status."""
-        ready = self._poller.wait(self._wait_s())
+        wait_s = self._wait_s()
+        started_ns = self._clock.monotonic_ns()
+        ready = self._poller.wait(wait_s)
         if ready[0]:
             self._drain_inbox()
         if ready[1]:
@@ -199,6 +201,8 @@ class FusionService:
         now_ns = self._clock.monotonic_ns()
         self._ready += self._matcher.poll(self._sync_now_ns(now_ns))
         self._fuse_ready()
+        ended_ns = self._clock.monotonic_ns()
+        self._health.loop_step(ended_ns, ended_ns - started_ns - round(wait_s * 1e9))
         if now_ns >= self._next_status_ns:
             self._publish_status(now_ns)
         self._feed_watchdog(now_ns)

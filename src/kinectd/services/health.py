@@ -15,7 +15,11 @@ window later. Unhealthy when, over the window:
   time step counts as at least half a frame period), non-finite joints, or the output's
   capture time going back;
 * frames arrive but no skeleton came out for ``stalled_after_s`` (or none yet since frames
-  started).
+  started);
+* the worker's loop was held up: a step ended more than ``max_loop_stall_ms`` after its
+  sleep was due to end (the process starved of CPU, or a step that took that long). Under
+  load the output can keep its rate while every set waits; this says so before the latency
+  does, and on a machine too busy to deliver the skeletons it names the cause.
 
 Start-up: until the window has filled, rates are not judged (``warming_up``): for
 ``window_s`` after the worker starts while no frame has come, and for ``window_s`` after the
@@ -74,6 +78,9 @@ class HealthParams:
     # A longer gap between outputs' capture times (the body lost and found again, a sensor
     # back after a pause) makes the next pose no jump.
     jump_gap_s: float = 0.5
+    # Far above a step's usual cost (the fusion of one set, ~5-30 ms, and a drained burst),
+    # at two frame periods of held-up output.
+    max_loop_stall_ms: float = 200.0
 
     def __post_init__(self) -> None:
         check_range("window_s", self.window_s, low=0.1, high=600.0)
@@ -81,6 +88,7 @@ class HealthParams:
         check_range("max_joint_speed_m_s", self.max_joint_speed_m_s, low=0.1, high=10_000.0)
         check_range("stalled_after_s", self.stalled_after_s, low=0.01, high=600.0)
         check_range("jump_gap_s", self.jump_gap_s, low=0.0, high=600.0)
+        check_range("max_loop_stall_ms", self.max_loop_stall_ms, low=1.0, high=600_000.0)
 
 
 class EventWindow:
@@ -129,6 +137,7 @@ class HealthReport:
     latency_ms: Mapping[str, float | None]  # p50, p95, p99 over the window
     jumps: int
     max_joint_speed_m_s: float | None
+    max_loop_stall_ms: float = 0.0  # the longest a step was held up in the window
 
     @property
     def feeds_watchdog(self) -> bool:
@@ -151,6 +160,7 @@ class HealthReport:
             if self.complete_share is None
             else round(self.complete_share, 4),
             "jumps": self.jumps,
+            "max_loop_stall_ms": round(self.max_loop_stall_ms, 1),
             "max_joint_speed_m_s": None
             if self.max_joint_speed_m_s is None
             else round(self.max_joint_speed_m_s, 2),
@@ -175,6 +185,7 @@ class HealthMonitor:
         self._sets: deque[tuple[int, bool]] = deque()  # (emitted at, complete)
         self._outputs: deque[_Output] = deque()
         self._last_skeleton_ns: int | None = None
+        self._stalls: deque[tuple[int, int]] = deque()  # (step ended at, held up by ns)
         self._previous: tuple[int, FloatArray] | None = None  # (timestamp_us, positions)
         self._min_step_s = frame_period_ns / 2e9
 
@@ -195,6 +206,13 @@ class HealthMonitor:
         speed, jump = self._compare(skeleton)
         self._outputs.append(_Output(now_ns, latency_ns, speed, jump))
         self._last_skeleton_ns = now_ns
+        self._prune(now_ns)
+
+    def loop_step(self, now_ns: int, held_up_ns: int) -> None:
+        """A step of the worker's loop ended ``held_up_ns`` after its sleep was due to end
+        (<= 0: on time)."""
+        if held_up_ns > 0:
+            self._stalls.append((now_ns, held_up_ns))
         self._prune(now_ns)
 
     def _compare(self, skeleton: UnifiedSkeleton) -> tuple[float | None, str | None]:
@@ -223,6 +241,8 @@ class HealthMonitor:
             self._sets.popleft()
         while self._outputs and now_ns - self._outputs[0].received_ns > self._window_ns:
             self._outputs.popleft()
+        while self._stalls and now_ns - self._stalls[0][0] > self._window_ns:
+            self._stalls.popleft()
 
     # ------------------------------------------------------------------ the verdict
 
@@ -249,6 +269,15 @@ class HealthMonitor:
                     Fault.INPUT,
                 )
             )
+        stall_ms = max((ns for _, ns in self._stalls), default=0) / 1e6
+        if stall_ms > self.params.max_loop_stall_ms:
+            reasons.append(
+                Reason(
+                    f"the worker's loop was held up {stall_ms:.0f} ms (CPU starved, or a slow "
+                    f"step; over {self.params.max_loop_stall_ms:g} ms)",
+                    Fault.INPUT,
+                )
+            )
         if jumps:
             times = "once" if len(jumps) == 1 else f"{len(jumps)} times"
             reasons.append(
@@ -268,6 +297,7 @@ class HealthMonitor:
             latency_ms=latency,
             jumps=len(jumps),
             max_joint_speed_m_s=max(speeds) if speeds else None,
+            max_loop_stall_ms=stall_ms,
         )
 
     def _first_frame_ns(self) -> int | None:
