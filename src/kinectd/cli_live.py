@@ -408,7 +408,12 @@ def _fusion(args: argparse.Namespace) -> int:
     from kinectd.fusion.fuser import Fuser
     from kinectd.profile import load_actor_profile, resolve_profile_path
     from kinectd.services.face_detectors import build_face_detector
-    from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+    from kinectd.services.fusion import (
+        INBOX_HWM,
+        FusionService,
+        FusionServiceParams,
+        matcher_params,
+    )
     from kinectd.services.health import HealthParams
     from kinectd.services.record import RecorderProcess
     from kinectd.systemd import Notifier, watchdog_interval_s
@@ -450,7 +455,7 @@ def _fusion(args: argparse.Namespace) -> int:
     notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
     try:
         endpoints = [capture_endpoint(cfg.sensors, i) for i in range(len(names))]
-        inbox = transport.subscriber(endpoints, topics=["frame."])
+        inbox = transport.subscriber(endpoints, topics=["frame."], hwm=INBOX_HWM)
         outbox = transport.xpublisher(svc.skeleton_endpoint, hwm=svc.subscriber_hwm)
         control = transport.replier(svc.control_endpoint)
         _log_to_bus(outbox, "fusion")

@@ -62,6 +62,11 @@ _COUNTED_FLAGS = {
     "solver_failed": SkeletonFlag.SOLVER_FAILED,
 }
 
+# Frames queued per capture in the worker's inbox: one second at 30 fps. A worker behind by
+# more would skip those sets anyway (max_backlog_s); a deeper queue only adds latency and
+# memory (1.8 MB a depth+RGB frame: ZeroMQ's usual 100 held 720 MB for four sensors).
+INBOX_HWM = 30
+
 FUSE_COST_WINDOW = 900  # the last 30 s of skeletons at 30 Hz
 
 
