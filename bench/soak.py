@@ -10,8 +10,9 @@ simulated once into bench-out/takes/), or run the simulator live (``driver = "si
 cores four live renderers publish a few frames per second, so that measures the machine).
 
 - RSS (VmRSS from /proc/<pid>/status) of the supervisor and each of its children, every
-  --sample-s (15 s); growth per process from the sample at one minute (at half the window
-  for windows shorter than two minutes) to the end;
+  --sample-s (15 s); growth per process from the first minute of samples after one minute
+  (at half the window for windows shorter than two minutes) to the last minute, medians of
+  four samples each (one sample alone swings with the frames a process holds);
 - skeletons received against expected: [service] frame_rate_hz (30 Hz, the simulated Kinect
   v1's nominal rate; each simulated sensor's clock drifts by at most +-50 ppm) times the
   window; the simulated sensors drop ~1 % of frames each, but a set is fused from the
@@ -38,12 +39,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from pipeline_probe import (
     BenchInterruptedError,
@@ -62,6 +66,7 @@ from pipeline_probe import (
 TARGET_RECEIVED_PCT = 99.5
 TARGET_RSS_GROWTH_MB = 5.0
 RSS_BASELINE_S = 60.0  # growth counts from the first minute on
+GROWTH_SAMPLES = 4  # a minute of samples at the default 15 s
 STARTUP_TIMEOUT_S = 90.0
 
 
@@ -73,10 +78,14 @@ class Rss:
     pids: list[int] = field(default_factory=list)  # more than one: the process was restarted
 
     def growth_mb(self, baseline_s: float) -> float | None:
+        """The median of the last GROWTH_SAMPLES samples minus that of the first as many
+        from ``baseline_s`` on: a capture's RSS swings by +-6 MB with the 1.5 MB frames it
+        holds at the instant of a sample, which last-minus-first would report as growth."""
         later = [mb for t, mb in self.samples if t >= baseline_s]
         if len(later) < 2 or len(self.pids) != 1:
             return None
-        return later[-1] - later[0]
+        n = max(1, min(GROWTH_SAMPLES, len(later) // 2))
+        return float(np.median(later[-n:]) - np.median(later[:n]))
 
 
 @dataclass
@@ -91,6 +100,8 @@ class Soak:
     status: dict[str, Any] | None = None  # the last status.fusion
     unhealthy_statuses: int = 0
     statuses: int = 0
+    # status.fusion reasons by kind (the text before its first number), for what was wrong
+    reason_kinds: dict[str, int] = field(default_factory=dict)
     interrupted: bool = False
 
     def sample_rss(self, pid: int, t_s: float) -> None:
@@ -136,6 +147,9 @@ def _read(probe: BusProbe, pipeline: Pipeline, soak: Soak, start: float) -> None
             soak.status = got.status
             soak.statuses += 1
             soak.unhealthy_statuses += not got.status.get("healthy", False)
+            for reason in got.status.get("reasons", []):
+                kind = re.split(r"\d", str(reason), maxsplit=1)[0].strip()
+                soak.reason_kinds[kind] = soak.reason_kinds.get(kind, 0) + 1
             continue
         if got.skeleton is None or got.received_ns > round(end * 1e9):
             continue
@@ -180,6 +194,7 @@ def _report(
         "restarted": sorted(role for role, r in soak.rss.items() if len(r.pids) > 1),
         "status_messages": soak.statuses,
         "status_unhealthy": soak.unhealthy_statuses,
+        "status_reasons": dict(sorted(soak.reason_kinds.items(), key=lambda kv: -kv[1])),
         "fusion_sets_fused": status.get("sets_fused"),
         "fusion_complete_sets": status.get("complete_sets"),
         "fusion_sync": status.get("sync"),
@@ -222,6 +237,8 @@ def _print(report: dict[str, Any]) -> None:
         f"status.fusion: {report['status_messages']} messages, "
         f"{report['status_unhealthy']} unhealthy"
     )
+    for kind, count in report["status_reasons"].items():
+        print(f"  {count:>5}  {kind}")
     for name, ok in report["targets"].items():
         print(f"{'PASS' if ok else 'FAIL'}  {name}")
 

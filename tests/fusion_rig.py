@@ -9,6 +9,9 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import pytest
+
+from handshake import DEADLINE_S, wait_subscribed, wait_until
 from kinectd.client import Subscriber
 from kinectd.clock import ManualClock
 from kinectd.config import Config
@@ -19,7 +22,7 @@ from kinectd.protocol.codec import decode
 from kinectd.protocol.messages import FrameMessage, SkeletonMessage, frame_from_envelope
 from kinectd.recording.mcap_file import read_recording
 from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
-from kinectd.transport import Publisher, Transport
+from kinectd.transport import DEFAULT_HWM, Transport, XPublisher
 
 SENSORS = ("k0", "k1", "k2", "k3")
 START_NS = 10**12
@@ -28,12 +31,20 @@ START_NS = 10**12
 SET_SPACING_NS = 100_000_000
 
 
-def simulated_sets(folder: Path, seconds: float = 0.5) -> list[list[FrameMessage]]:
+def simulated_sets(
+    folder: Path, seconds: float = 0.5, *, with_depth: bool = True
+) -> list[list[FrameMessage]]:
     """Frames of 4 simulated sensors, grouped by capture order into sets of 4 (no RGB)."""
     rec = folder / "take.mcap"
     run_simulate(
         SimulateRequest(
-            "builtin:walk_circle", rec, seconds=seconds, sensors=4, seed=5, with_rgb=False
+            "builtin:walk_circle",
+            rec,
+            seconds=seconds,
+            sensors=4,
+            seed=5,
+            with_rgb=False,
+            with_depth=with_depth,
         ),
         Config(),
     )
@@ -49,19 +60,27 @@ def simulated_sets(folder: Path, seconds: float = 0.5) -> list[list[FrameMessage
 class Rig:
     service: FusionService
     clock: ManualClock
-    publishers: list[Publisher]
+    publishers: list[XPublisher]
     skeletons: Subscriber
+    _taken: int = 0  # skeletons received so far
 
     def serve_until(self, done: Callable[[], bool], timeout_s: float = 10.0) -> None:
         end = time.monotonic() + timeout_s
         while not done() and time.monotonic() < end:
             self.service.step()
 
-    def settle(self, seconds: float = 0.3) -> None:
-        """Let subscriptions reach the publishers (ZeroMQ's slow joiner), serving the loop."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+    def settle(self) -> None:
+        """Wait for the subscriptions (ZeroMQ's slow joiner): the worker's to every frame
+        publisher, reported by their XPUB sockets, and ours to the skeletons, counted by
+        the worker (serving its loop meanwhile)."""
+        for publisher in self.publishers:
+            wait_subscribed(publisher, ["frame."])
+
+        def joined() -> bool:
             self.service.step()
+            return self.service.subscriptions >= 1
+
+        wait_until(joined, "the subscription to the skeletons", poll_s=0.0)
 
     def stamp(self, frame: FrameMessage, k: int, i: int) -> FrameMessage:
         """``frame`` as sensor i's capture of set k on the rig's clock."""
@@ -80,9 +99,16 @@ class Rig:
             self.serve_until(lambda: self.service.sets_fused > before)
 
     def received(self) -> list[SkeletonMessage]:
-        out = []
-        while (m := self.skeletons.receive(timeout_s=0.5)) is not None:
-            out.append(m)
+        """Every skeleton published since the last call (the worker counts them)."""
+        out: list[SkeletonMessage] = []
+        deadline = time.monotonic() + DEADLINE_S
+        while self._taken + len(out) < self.service.sets_fused:
+            if time.monotonic() > deadline:
+                pytest.fail(f"{self.service.sets_fused - self._taken} skeletons, {len(out)} came")
+            m = self.skeletons.receive(timeout_s=0.5)
+            if m is not None:
+                out.append(m)
+        self._taken += len(out)
         return out
 
 
@@ -94,7 +120,7 @@ def make_rig(transport: Transport, tmp_path: Path, publishers: int = 1) -> Rig:
     """The worker subscribed to ``publishers`` endpoints (frames0, frames1, ...)."""
     clock = ManualClock(start_ns=START_NS)
     endpoints = [f"ipc://{tmp_path}/frames{i}" for i in range(publishers)]
-    pubs = [transport.publisher(e) for e in endpoints]
+    pubs = [transport.xpublisher(e, hwm=DEFAULT_HWM) for e in endpoints]
     inbox = transport.subscriber(endpoints, topics=["frame."])
     outbox = transport.xpublisher(f"ipc://{tmp_path}/skeletons", hwm=1000)
     params = FusionParams(

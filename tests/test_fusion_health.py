@@ -21,14 +21,11 @@ from typing import Any
 
 import pytest
 
+from fusion_rig import simulated_sets
 from kinectd.clock import ManualClock
-from kinectd.config import Config
 from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.params import FacingDetector, FusionParams
-from kinectd.offline.simulate import SimulateRequest, run_simulate
-from kinectd.protocol.codec import decode
-from kinectd.protocol.messages import FrameMessage, encode_frame, frame_from_envelope
-from kinectd.recording.mcap_file import read_recording
+from kinectd.protocol.messages import FrameMessage, encode_frame
 from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
 from kinectd.systemd import Notifier
 from kinectd.transport import Publisher, Transport
@@ -43,25 +40,7 @@ T0 = 10**12
 def takes(tmp_path_factory: pytest.TempPathFactory) -> list[list[FrameMessage]]:
     """1.5 s of 4 simulated sensors as sets of 4 (no images), played forth and back so that a
     longer run never jumps from the take's end to its start."""
-    rec = tmp_path_factory.mktemp("health") / "take.mcap"
-    run_simulate(
-        SimulateRequest(
-            "builtin:walk_circle",
-            rec,
-            seconds=1.5,
-            sensors=4,
-            seed=5,
-            with_rgb=False,
-            with_depth=False,
-        ),
-        Config(),
-    )
-    by_sensor: dict[str, list[FrameMessage]] = {s: [] for s in SENSORS}
-    for r in read_recording(rec, topics=["frame."]):
-        frame = frame_from_envelope(decode(r.parts))
-        by_sensor[frame.sensor].append(frame)
-    count = min(len(v) for v in by_sensor.values())
-    sets = [[by_sensor[s][i] for s in SENSORS] for i in range(count)]
+    sets = simulated_sets(tmp_path_factory.mktemp("health"), 1.5, with_depth=False)
     return sets + sets[-2:0:-1]
 
 

@@ -17,22 +17,19 @@ import msgpack
 import numpy as np
 import pytest
 
+from fusion_rig import simulated_sets
 from handshake import DEADLINE_S, wait_subscribed, wait_until
 from kinectd.client import ControlError, Controller, Subscriber
 from kinectd.clock import ManualClock
-from kinectd.config import Config
 from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.params import FacingDetector, FusionParams
 from kinectd.fusion.types import SkeletonFlag
-from kinectd.offline.simulate import SimulateRequest, run_simulate
 from kinectd.protocol.codec import decode, encode
 from kinectd.protocol.messages import (
     FrameMessage,
     SkeletonMessage,
     encode_frame,
-    frame_from_envelope,
 )
-from kinectd.recording.mcap_file import read_recording
 from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
 from kinectd.systemd import Notifier
 from kinectd.transport import DEFAULT_HWM, CurveKeys, Publisher, Transport, generate_keys
@@ -45,17 +42,7 @@ PERIOD_NS = 33_333_333
 @pytest.fixture(scope="module")
 def frame_sets(tmp_path_factory: pytest.TempPathFactory) -> list[list[FrameMessage]]:
     """1.5 s of 4 simulated sensors, grouped by capture order into sets of 4 (no RGB: fast)."""
-    rec = tmp_path_factory.mktemp("fusion") / "take.mcap"
-    run_simulate(
-        SimulateRequest("builtin:walk_circle", rec, seconds=1.5, sensors=4, seed=5, with_rgb=False),
-        Config(),
-    )
-    by_sensor: dict[str, list[FrameMessage]] = {s: [] for s in SENSORS}
-    for r in read_recording(rec, topics=["frame."]):
-        frame = frame_from_envelope(decode(r.parts))
-        by_sensor[frame.sensor].append(frame)
-    count = min(len(v) for v in by_sensor.values())
-    return [[by_sensor[s][i] for s in SENSORS] for i in range(count)]
+    return simulated_sets(tmp_path_factory.mktemp("fusion"), 1.5)
 
 
 @dataclasses.dataclass
