@@ -201,3 +201,41 @@ def test_a_stall_while_catching_up_does_not_leave_the_stream_behind() -> None:
     assert abs(clock.monotonic_ns() - last_due_ns) < PERIOD_NS
     indices = [f.frame_index for f in delivered]
     assert indices == sorted(indices)
+
+
+def _lap_starts(count: int, lap_ns: int | None, laps: int) -> list[tuple[int, int]]:
+    """(clock time after the epoch, frame index) at which each lap's first item plays, for
+    laps of ``count`` items one period apart, played in real time on a manual clock."""
+    clock = ManualClock(start_ns=10**12)
+    epoch_ns = clock.monotonic_ns()
+    stream = PacedStream(
+        lambda lap: (
+            (k * PERIOD_NS, DriverFrame(device_ts_us=k * 33_333, frame_index=k))
+            for k in range(count)
+        ),
+        pacing=Pacing.REALTIME,
+        loop=True,
+        clock=clock,
+        anchor=Anchor(epoch_ns=epoch_ns, origin_ns=0, lap_ns=lap_ns),
+    )
+    starts = []
+    for _ in range(laps):
+        for k in range(count):
+            frame = stream.read(timeout_s=1.0)
+            assert frame is not None
+            if k == 0:
+                starts.append((clock.monotonic_ns() - epoch_ns, frame.frame_index))
+    return starts
+
+
+def test_looped_sensors_with_a_shared_lap_length_stay_together_lap_after_lap() -> None:
+    """Two sensors of one 10 s take, one of which lost its last frame: looped on their own
+    spans they drift a period apart per lap; on the take's length they stay together, and
+    the lost frame shows as a gap in the counter."""
+    take_ns = 300 * PERIOD_NS
+    whole = _lap_starts(300, take_ns, laps=40)
+    short = _lap_starts(299, take_ns, laps=40)
+    assert [t for t, _ in whole] == [t for t, _ in short] == [k * take_ns for k in range(40)]
+    assert short[1][1] - short[0][1] == 300  # 299 delivered + the one lost at the seam
+    drifting = _lap_starts(299, None, laps=40)
+    assert drifting[-1][0] == whole[-1][0] - 39 * PERIOD_NS  # unshared: 1.3 s off by lap 40

@@ -38,10 +38,18 @@ Lap = Generator[tuple[int, DriverFrame], None, None]
 
 @dataclass(frozen=True)
 class Anchor:
-    """Stream time ``origin_ns`` plays at clock time ``epoch_ns``."""
+    """Stream time ``origin_ns`` plays at clock time ``epoch_ns``.
+
+    ``lap_ns``: looped, lap k starts ``k * lap_ns`` after lap 0 on the shared time line (the
+    take's length, the same for every sensor of it). Without it a lap continues one period
+    after its own last item, so sensors whose recorded spans differ (their phases, clock
+    drift, a frame lost at the end) drift apart lap after lap: after minutes they would show
+    the actor at different moments of the take.
+    """
 
     epoch_ns: int
     origin_ns: int
+    lap_ns: int | None = None
 
 
 class PacedStream:
@@ -76,6 +84,7 @@ class PacedStream:
         self._index_shift = 0
         self._device_shift_us = 0
         self._last: tuple[int, DriverFrame] | None = None
+        self._first_source_ns: int | None = None  # lap 0's first item's time
         self.finished = False
 
     def close(self) -> None:
@@ -114,20 +123,35 @@ class PacedStream:
         if item is None and self._loop and self._last is not None:
             self._lap_number += 1
             self._lap = self._make_lap(self._lap_number)
-            self._lap_base = (self._last[0] + self._period_ns, self._last[1])
+            self._lap_base = (self._lap_start_ns(self._last[0]), self._last[1])
             item = next(self._lap, None)
         if item is None:
             self.finished = True
             return None
         return self._shifted(*item)
 
+    def _lap_start_ns(self, last_ns: int) -> int:
+        """Where the next lap's first item goes on the stream's time line."""
+        after_last_ns = last_ns + self._period_ns
+        lap_ns = None if self._anchor is None else self._anchor.lap_ns
+        if lap_ns is None or self._first_source_ns is None:
+            return after_last_ns
+        # Never before the previous lap's end (a lap_ns shorter than what was recorded).
+        return max(self._first_source_ns + self._lap_number * lap_ns, after_last_ns)
+
     def _shifted(self, t_ns: int, frame: DriverFrame) -> tuple[int, DriverFrame]:
-        if self._lap_base is not None:
-            # First item of a new lap: continue the time line, counter and device clock.
+        if self._first_source_ns is None:
+            self._first_source_ns = t_ns
+        if self._lap_base is not None and self._last is not None:
+            # First item of a new lap: continue the time line, counter and device clock (a
+            # gap to a shared lap start counts as the frames a sensor would have lost).
             next_t_ns, last = self._lap_base
+            gap_ns = next_t_ns - self._last[0]
             self._shift_ns = next_t_ns - t_ns
-            self._index_shift = last.frame_index + 1 - frame.frame_index
-            self._device_shift_us = last.device_ts_us + self._period_ns // 1000 - frame.device_ts_us
+            self._index_shift = (
+                last.frame_index + max(1, round(gap_ns / self._period_ns)) - frame.frame_index
+            )
+            self._device_shift_us = last.device_ts_us + gap_ns // 1000 - frame.device_ts_us
             self._lap_base = None
         shifted_ns = t_ns + self._shift_ns
         if self._t0_ns is None:

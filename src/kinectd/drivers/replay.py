@@ -4,6 +4,7 @@ optionally looped (the default driver of tests and the demo)."""
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from kinectd.drivers.base import Capabilities, DriverError, DriverFrame, Pacing
 from kinectd.drivers.paced import Anchor, Lap, PacedDriver
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import FRAME_PREFIX, FrameMessage, frame_from_envelope, frame_topic
-from kinectd.recording.mcap_file import read_recording, summarize
+from kinectd.recording.mcap_file import read_metadata, read_recording, summarize
 
 log = logging.getLogger(__name__)
 
@@ -55,10 +56,26 @@ class ReplayDriver(PacedDriver):
             rgb=first.rgb is not None,
             skeleton=first.joints_m is not None,
         )
-        anchor = None if epoch_ns is None else Anchor(epoch_ns, self._first_stamp_ns())
+        anchor = (
+            None
+            if epoch_ns is None
+            else Anchor(epoch_ns, self._first_stamp_ns(), lap_ns=self._take_ns())
+        )
         super().__init__(
             capabilities, pacing=pacing, loop=loop, clock=clock or SystemClock(), anchor=anchor
         )
+
+    def _take_ns(self) -> int | None:
+        """The take's length from its metadata (``seconds``, as ``kinectd simulate`` writes
+        it): every sensor of the take loops on it, so their laps stay together."""
+        seconds = read_metadata(self._path).get("seconds")
+        try:
+            value = float(seconds) if seconds is not None else None
+        except ValueError:
+            value = None
+        if value is None or not math.isfinite(value) or value <= 0:
+            return None
+        return round(value * 1e9)
 
     def _first_stamp_ns(self) -> int:
         """Log time of the recording's first frame of any sensor: the take's time origin."""

@@ -55,7 +55,9 @@ class SimDriver(PacedDriver):
             pacing=pacing,
             loop=loop,
             clock=clock or SystemClock(),
-            anchor=None if epoch_ns is None else Anchor(epoch_ns, 0),
+            anchor=None
+            if epoch_ns is None
+            else Anchor(epoch_ns, 0, lap_ns=round(self._track.duration_s * 1e9)),
         )
 
     def _lap(self, lap_number: int) -> Lap:
