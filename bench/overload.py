@@ -46,8 +46,7 @@ from pipeline_probe import (
     RigDriver,
     percentiles_ms,
     raise_on_termination,
-    rig_config,
-    wait_for_skeletons,
+    warmed_up_rig,
 )
 
 STARTUP_TIMEOUT_S = 90.0
@@ -249,16 +248,18 @@ def _print(rows: list[dict[str, Any]], report: dict[str, Any]) -> None:
 
 
 def _overload(args: argparse.Namespace, folder: Path) -> dict[str, Any]:
-    config_path, cfg = rig_config(folder, args.sensors, args.driver, args.takes, args.take_s)
     log_path = args.out.with_suffix(".log")
-    with (
-        Pipeline(config_path, log_path) as pipeline,
-        BusProbe(cfg.service.skeleton_endpoint) as probe,
-    ):
-        wait_for_skeletons(probe, pipeline, STARTUP_TIMEOUT_S)
-        warm_end = time.monotonic() + WARM_UP_S
-        while time.monotonic() < warm_end:
-            probe.receive(timeout_s=0.1)
+    rig = warmed_up_rig(
+        folder,
+        log_path,
+        sensors=args.sensors,
+        driver=args.driver,
+        takes=args.takes,
+        take_s=args.take_s,
+        warm_up_s=WARM_UP_S,
+        startup_timeout_s=STARTUP_TIMEOUT_S,
+    )
+    with rig as (_, pipeline, probe):
         timeline, phases = _run(args, probe, pipeline)
     targets = _check(timeline, phases, args.health_grace_s)
     targets["no process left behind"] = [str(pid) for pid in pipeline.leftovers]

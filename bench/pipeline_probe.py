@@ -30,7 +30,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -378,3 +378,29 @@ def wait_for_skeletons(probe: BusProbe, pipeline: Pipeline, timeout_s: float) ->
         if got is not None and got.skeleton is not None:
             return got
     raise RuntimeError(f"no skeleton within {timeout_s:g} s; see {pipeline.log_path}")
+
+
+@contextlib.contextmanager
+def warmed_up_rig(
+    folder: Path,
+    log_path: Path,
+    *,
+    sensors: int,
+    driver: RigDriver,
+    takes: Path,
+    take_s: float,
+    warm_up_s: float,
+    startup_timeout_s: float = 90.0,
+) -> Iterator[tuple[Config, Pipeline, BusProbe]]:
+    """The rig's pipeline running, its skeletons flowing for ``warm_up_s`` already, and a
+    probe on its bus; both are closed (the pipeline's group emptied) on leaving."""
+    config_path, cfg = rig_config(folder, sensors, driver, takes, take_s)
+    with (
+        Pipeline(config_path, log_path) as pipeline,
+        BusProbe(cfg.service.skeleton_endpoint) as probe,
+    ):
+        wait_for_skeletons(probe, pipeline, startup_timeout_s)
+        warm_end = time.monotonic() + warm_up_s
+        while time.monotonic() < warm_end:
+            probe.receive(timeout_s=0.1)
+        yield cfg, pipeline, probe

@@ -58,9 +58,8 @@ from pipeline_probe import (
     percentiles_ms,
     process_tree,
     raise_on_termination,
-    rig_config,
     rss_mb,
-    wait_for_skeletons,
+    warmed_up_rig,
 )
 
 TARGET_RECEIVED_PCT = 99.5
@@ -244,16 +243,18 @@ def _print(report: dict[str, Any]) -> None:
 
 
 def _soak(args: argparse.Namespace, folder: Path) -> dict[str, Any]:
-    config_path, cfg = rig_config(folder, args.sensors, args.driver, args.takes, args.take_s)
     log_path = args.out.with_suffix(".log")
-    with (
-        Pipeline(config_path, log_path) as pipeline,
-        BusProbe(cfg.service.skeleton_endpoint) as probe,
-    ):
-        wait_for_skeletons(probe, pipeline, STARTUP_TIMEOUT_S)
-        warm_end = time.monotonic() + args.warm_up_s
-        while time.monotonic() < warm_end:
-            probe.receive(timeout_s=0.1)
+    rig = warmed_up_rig(
+        folder,
+        log_path,
+        sensors=args.sensors,
+        driver=args.driver,
+        takes=args.takes,
+        take_s=args.take_s,
+        warm_up_s=args.warm_up_s,
+        startup_timeout_s=STARTUP_TIMEOUT_S,
+    )
+    with rig as (cfg, pipeline, probe):
         soak = Soak(window_s=args.minutes * 60.0, sample_s=args.sample_s)
         elapsed = _measure(probe, pipeline, soak)
     report = _report(soak, elapsed, cfg.service.frame_rate_hz, args)
