@@ -9,9 +9,10 @@ here. After a warm-up it measures, over ``--seconds``:
 - the total CPU of all the pipeline's processes (utime + stime from /proc), in cores;
 - latency: this subscriber's receive time minus the host stamp of the newest capture the
   skeleton fused (same host, same monotonic clock): capture -> sync -> fusion -> subscriber;
-- skeletons per second, and the share of sets holding every sensor (from ``status``).
+- skeletons per second, and the share of sets holding every sensor (from ``status``);
+- the bytes per second into the fusion worker's inbox (``status`` ``inbox.bytes``).
 
-Usage: python bench/pipeline.py [--sensors 4 8] [--seconds 20] [--take-seconds 6]
+Usage: python bench/pipeline.py [--sensors 4 8] [--seconds 20] [--take-seconds 6] [--json OUT]
 Prints medians / percentiles with the machine's core count.
 """
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -26,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -88,6 +91,8 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         while time.monotonic() < end_warm:
             sub.receive(timeout_s=0.1)
         pids = _tree(run.pid)
+        control = Controller(cfg.service.control_endpoint, transport=transport)
+        inbox0 = control.command("status")["status"]["inbox"]["bytes"]
         cpu0, t0 = _cpu_s(pids), time.monotonic()
         latencies_ms: list[float] = []
         complete_ms: list[float] = []  # sets that every sensor completed
@@ -101,7 +106,7 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
                     complete_ms.append(latencies_ms[-1])
         elapsed = time.monotonic() - t0
         cores = (_cpu_s(pids) - cpu0) / elapsed
-        status = Controller(cfg.service.control_endpoint, transport=transport).command("status")
+        status = control.command("status")
     finally:
         transport.close()
         run.send_signal(signal.SIGTERM)
@@ -115,6 +120,8 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         "latency_p50_ms": float(np.percentile(lat, 50)),
         "latency_p99_ms": float(np.percentile(lat, 99)),
         "complete_share": s["complete_sets"] / max(s["sets_fused"], 1),
+        # Between the two status replies, which bracket the window (each a few ms outside it).
+        "fusion_in_bytes_per_s": (s["inbox"]["bytes"] - inbox0) / elapsed,
         "published_p50_ms": s["latency_ms"]["p50"],
         "fuse_p50_ms": s["fuse_ms"]["p50"],
         "arrival_ms": float(np.median([v["clock_offset_ms"] for v in s["sensors"].values()])),
@@ -128,11 +135,14 @@ def main() -> int:
     p.add_argument("--sensors", type=int, nargs="+", default=[4, 8])
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--take-seconds", type=float, default=6.0)
+    p.add_argument("--json", type=Path, metavar="OUT", help="also write the results as JSON")
     args = p.parse_args()
     print(f"{os.cpu_count()} cores; {args.seconds:g} s measured per rig after a warm-up")
+    rigs = []
     with tempfile.TemporaryDirectory(prefix="kinectd-bench-") as tmp:
         for n in args.sensors:
             r = _measure(n, Path(tmp), args.take_seconds, args.seconds)
+            rigs.append(r)
             print(
                 f"{n} sensors: total CPU {r['cores']:.2f} cores, "
                 f"{r['skeletons_per_s']:.1f} skeletons/s, latency p50 {r['latency_p50_ms']:.1f} ms "
@@ -141,9 +151,37 @@ def main() -> int:
                 f"at publication p50 {r['published_p50_ms']:.1f} ms, of which fusing "
                 f"{r['fuse_p50_ms']:.1f} ms; frames arrive {r['arrival_ms']:.1f} ms after their "
                 "capture stamp), "
-                f"complete sets {100 * r['complete_share']:.0f} %"
+                f"complete sets {100 * r['complete_share']:.0f} %, "
+                f"into the fusion worker {r['fusion_in_bytes_per_s'] / 1e6:.1f} MB/s"
             )
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(json_report(rigs), indent=2) + "\n")
+        print(f"wrote {args.json}")
     return 0
+
+
+def json_report(rigs: list[dict[str, float]]) -> dict[str, Any]:
+    """``--json``: ``{"cores": N, "rigs": [...]}``, one object per rig with ``sensors``,
+    ``cpu_cores`` (all the pipeline's processes), ``skeletons_per_s``, ``latency_p50_ms``,
+    ``latency_p99_ms`` (capture stamp to this subscriber), ``complete_sets`` (the share of
+    fused sets holding every sensor, 0..1) and ``fusion_in_bytes_per_s`` (what the fusion
+    worker's inbox received). Scripts outside the project read these keys: keep them."""
+    return {
+        "cores": os.cpu_count(),
+        "rigs": [
+            {
+                "sensors": int(r["sensors"]),
+                "cpu_cores": round(r["cores"], 3),
+                "skeletons_per_s": round(r["skeletons_per_s"], 2),
+                "latency_p50_ms": round(r["latency_p50_ms"], 2),
+                "latency_p99_ms": round(r["latency_p99_ms"], 2),
+                "complete_sets": round(r["complete_share"], 4),
+                "fusion_in_bytes_per_s": round(r["fusion_in_bytes_per_s"]),
+            }
+            for r in rigs
+        ],
+    }
 
 
 if __name__ == "__main__":

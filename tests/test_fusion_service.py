@@ -88,14 +88,19 @@ def _await_subscribers(service: FusionService, count: int) -> None:
     wait_until(joined, f"{count} subscriptions to the skeletons", poll_s=0.0)
 
 
-def _send_set(rig: Rig, frames: list[FrameMessage], k: int) -> None:
-    """Frame set k, stamped 1 ms apart around k frame periods on the rig's clock."""
+def _send_set(rig: Rig, frames: list[FrameMessage], k: int) -> int:
+    """Frame set k, stamped 1 ms apart around k frame periods on the rig's clock; the bytes
+    sent."""
     base_ns = 10**12 + k * PERIOD_NS
+    sent = 0
     for i, f in enumerate(frames):
         stamped = dataclasses.replace(f, host_ts_ns=base_ns + i * 1_000_000, seq=k)
-        rig.frames_out.send(encode_frame(stamped))
+        parts = encode_frame(stamped)
+        sent += sum(memoryview(part).nbytes for part in parts)
+        rig.frames_out.send(parts)
     # The last frame (stamped base + 3 ms) arrives 2 ms after its stamp.
     rig.clock.advance((base_ns + 5_000_000 - rig.clock.monotonic_ns()) / 1e9)
+    return sent
 
 
 def _serve_until(rig: Rig, done: Any, timeout_s: float = DEADLINE_S) -> None:
@@ -109,8 +114,9 @@ def test_complete_frame_sets_are_fused_and_published(
 ) -> None:
     rig = _rig(transport, tmp_path)
     n = 10
+    sent_bytes = 0
     for k in range(n):
-        _send_set(rig, frame_sets[k], k)
+        sent_bytes += _send_set(rig, frame_sets[k], k)
         _serve_until(rig, lambda k=k: rig.service.sets_fused > k)
     received: list[SkeletonMessage] = []
     while len(received) < n and (m := rig.skeletons.receive(timeout_s=DEADLINE_S)) is not None:
@@ -125,6 +131,7 @@ def test_complete_frame_sets_are_fused_and_published(
     status = rig.service.status()
     assert status["complete_sets"] == n
     assert status["sensors"]["k2"]["frames"] == n
+    assert status["inbox"] == {"messages": 4 * n, "bytes": sent_bytes}
     assert status["latency_ms"]["p50"] == pytest.approx(2.0)
     # The solver's first skeleton starts its track; none was held.
     flags = [m.skeleton.flags for m in received]

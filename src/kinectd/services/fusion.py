@@ -170,6 +170,9 @@ class FusionService:
         }
         self._fuse_cost = LatencyWindow()  # how long Fuser.step took
         self.bad_messages: Counter[str] = Counter()
+        # Everything the inbox delivered, good or bad: what the captures cost the link.
+        self.inbox_messages = 0
+        self.inbox_bytes = 0
         self._sources = SourceTracker()  # a second publisher of one sensor's frames
         self.skeleton_counts: Counter[str] = Counter()
         self.sets_fused = 0
@@ -226,6 +229,8 @@ class FusionService:
             self._on_message(parts)
 
     def _on_message(self, parts: list[memoryview]) -> None:
+        self.inbox_messages += 1
+        self.inbox_bytes += sum(part.nbytes for part in parts)
         if not parts or bytes(parts[0][: len(FRAME_PREFIX)]) != FRAME_PREFIX.encode():
             return  # calibration.*, status.*: not the fusion's input
         try:
@@ -400,6 +405,7 @@ class FusionService:
                 for name in self._sensors
             },
             "bad_messages": dict(self.bad_messages),
+            "inbox": {"messages": self.inbox_messages, "bytes": self.inbox_bytes},
             "second_publishers": {n: self._sources.switches(n) for n in self._sensors},
             # Of the sets fused: held (not a fit to their measurements), predicted, fitted
             # without a facing sensor, new tracks, failed fits (docs/protocol.md, flags).
