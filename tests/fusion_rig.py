@@ -22,6 +22,7 @@ from kinectd.protocol.codec import decode
 from kinectd.protocol.messages import FrameMessage, SkeletonMessage, frame_from_envelope
 from kinectd.recording.mcap_file import read_recording
 from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+from kinectd.sync.matcher import MatcherParams
 from kinectd.transport import DEFAULT_HWM, Transport, XPublisher
 
 SENSORS = ("k0", "k1", "k2", "k3")
@@ -29,6 +30,18 @@ START_NS = 10**12
 # Sets are stamped this far apart, more than the matcher's wait (50 ms), so that a set
 # missing a sensor is fused before the next one is sent and the clock never goes back.
 SET_SPACING_NS = 100_000_000
+
+
+def geometric_params() -> FusionParams:
+    """The default fusion with the geometric facing test: no face detector to load."""
+    return FusionParams(
+        facing=dataclasses.replace(FusionParams().facing, detector=FacingDetector.GEOMETRIC)
+    )
+
+
+def rig_matcher() -> MatcherParams:
+    """The worker's default matcher for the four test sensors at 30 fps."""
+    return matcher_params(SENSORS, 30.0, 16.7, 50.0)
 
 
 def simulated_sets(
@@ -123,12 +136,9 @@ def make_rig(transport: Transport, tmp_path: Path, publishers: int = 1) -> Rig:
     pubs = [transport.xpublisher(e, hwm=DEFAULT_HWM) for e in endpoints]
     inbox = transport.subscriber(endpoints, topics=["frame."])
     outbox = transport.xpublisher(f"ipc://{tmp_path}/skeletons", hwm=1000)
-    params = FusionParams(
-        facing=dataclasses.replace(FusionParams().facing, detector=FacingDetector.GEOMETRIC)
-    )
     service = FusionService(
-        Fuser(params),
-        FusionServiceParams(matcher=matcher_params(SENSORS, 30.0, 16.7, 50.0)),
+        Fuser(geometric_params()),
+        FusionServiceParams(matcher=rig_matcher()),
         inbox,
         outbox,
         clock,

@@ -21,12 +21,11 @@ from typing import Any
 
 import pytest
 
-from fusion_rig import simulated_sets
+from fusion_rig import geometric_params, rig_matcher, simulated_sets
 from kinectd.clock import ManualClock
 from kinectd.fusion.fuser import Fuser
-from kinectd.fusion.params import FacingDetector, FusionParams
 from kinectd.protocol.messages import FrameMessage, encode_frame
-from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+from kinectd.services.fusion import FusionService, FusionServiceParams
 from kinectd.systemd import Notifier
 from kinectd.transport import Publisher, Transport
 from sdnotify import notify_socket
@@ -112,16 +111,12 @@ def rig(transport: Transport, tmp_path: Path, request: pytest.FixtureRequest) ->
     control = transport.replier(f"ipc://{tmp_path}/control")
     notify, notify_path = notify_socket(tmp_path)
     notify.setblocking(False)
-    params = FusionParams(
-        facing=dataclasses.replace(FusionParams().facing, detector=FacingDetector.GEOMETRIC)
-    )
+    params = geometric_params()
     fuser = _FailingAfter(params) if getattr(request, "param", "") == "breaks" else Fuser(params)
     notifier = Notifier(notify_path)
     service = FusionService(
         fuser,
-        FusionServiceParams(
-            matcher=matcher_params(SENSORS, 30.0, 16.7, 50.0), watchdog_interval_s=0.01
-        ),
+        FusionServiceParams(matcher=rig_matcher(), watchdog_interval_s=0.01),
         inbox,
         outbox,
         clock,

@@ -17,12 +17,11 @@ import msgpack
 import numpy as np
 import pytest
 
-from fusion_rig import simulated_sets
+from fusion_rig import geometric_params, rig_matcher, simulated_sets
 from handshake import DEADLINE_S, wait_subscribed, wait_until
 from kinectd.client import ControlError, Controller, Subscriber
 from kinectd.clock import ManualClock
 from kinectd.fusion.fuser import Fuser
-from kinectd.fusion.params import FacingDetector, FusionParams
 from kinectd.fusion.types import SkeletonFlag
 from kinectd.protocol.codec import decode, encode
 from kinectd.protocol.messages import (
@@ -30,7 +29,7 @@ from kinectd.protocol.messages import (
     SkeletonMessage,
     encode_frame,
 )
-from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+from kinectd.services.fusion import FusionService, FusionServiceParams
 from kinectd.systemd import Notifier
 from kinectd.transport import DEFAULT_HWM, CurveKeys, Publisher, Transport, generate_keys
 from sdnotify import datagrams, notify_socket
@@ -60,12 +59,9 @@ def _rig(transport: Transport, tmp_path: Path, *, hwm: int = 30) -> Rig:
     inbox = transport.subscriber([f"ipc://{tmp_path}/frames"], topics=["frame."])
     outbox = transport.xpublisher(f"ipc://{tmp_path}/skeletons", hwm=hwm)
     control = transport.replier(f"ipc://{tmp_path}/control")
-    params = FusionParams(
-        facing=dataclasses.replace(FusionParams().facing, detector=FacingDetector.GEOMETRIC)
-    )
     service = FusionService(
-        Fuser(params),
-        FusionServiceParams(matcher=matcher_params(SENSORS, 30.0, 16.7, 50.0)),
+        Fuser(geometric_params()),
+        FusionServiceParams(matcher=rig_matcher()),
         inbox,
         outbox,
         clock,

@@ -13,14 +13,14 @@ from pathlib import Path
 
 import pytest
 
+from fusion_rig import geometric_params, rig_matcher
 from kinectd.client import Subscriber
 from kinectd.clock import ManualClock
 from kinectd.fusion.fuser import Fuser
-from kinectd.fusion.params import FacingDetector, FusionParams
 from kinectd.protocol.codec import decode
 from kinectd.protocol.messages import FrameMessage, encode_frame
 from kinectd.services.buslog import BusLogHandler
-from kinectd.services.fusion import FusionService, FusionServiceParams, matcher_params
+from kinectd.services.fusion import FusionService, FusionServiceParams
 from kinectd.sync.matcher import MatcherParams
 from kinectd.transport import Publisher, Transport
 from test_fusion_service import SENSORS, frame_sets  # noqa: F401 (the fixture)
@@ -73,7 +73,7 @@ class Rig:
 
 @pytest.fixture
 def rig(transport: Transport, tmp_path: Path) -> Rig:
-    return _rig(transport, tmp_path, matcher_params(SENSORS, 30.0, 16.7, 50.0))
+    return _rig(transport, tmp_path, rig_matcher())
 
 
 def _rig(transport: Transport, tmp_path: Path, matcher: MatcherParams) -> Rig:
@@ -81,11 +81,8 @@ def _rig(transport: Transport, tmp_path: Path, matcher: MatcherParams) -> Rig:
     frames_out = transport.publisher(f"ipc://{tmp_path}/frames")
     inbox = transport.subscriber([f"ipc://{tmp_path}/frames"], topics=["frame."])
     outbox = transport.xpublisher(f"ipc://{tmp_path}/skeletons", hwm=1000)
-    params = FusionParams(
-        facing=dataclasses.replace(FusionParams().facing, detector=FacingDetector.GEOMETRIC)
-    )
     service = FusionService(
-        Fuser(params), FusionServiceParams(matcher=matcher), inbox, outbox, clock
+        Fuser(geometric_params()), FusionServiceParams(matcher=matcher), inbox, outbox, clock
     )
     skeletons = Subscriber(f"ipc://{tmp_path}/skeletons", transport=transport)
     rig = Rig(service, clock, frames_out, skeletons)
@@ -231,7 +228,7 @@ def test_a_backlog_of_ready_sets_is_skipped_to_the_newest(
 ) -> None:
     # k3 goes quiet but counts as live for 10 s, so sets wait for it until their deadlines.
     params = dataclasses.replace(
-        matcher_params(SENSORS, 30.0, 16.7, 50.0),
+        rig_matcher(),
         absent_after_ns=10 * S,
         relearn_phase_after_ns=10 * S,
         max_ahead_ns=2 * S,

@@ -24,8 +24,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
-import numpy as np
-
 from kinectd.clock import Clock
 from kinectd.config import SyncClock
 from kinectd.fusion.fuser import Fuser
@@ -43,7 +41,13 @@ from kinectd.protocol.messages import (
 )
 from kinectd.protocol.sanity import joints_problem, pose_problem
 from kinectd.protocol.sources import SECOND_PUBLISHER_WARNING, SourceTracker
-from kinectd.services.health import EventWindow, HealthMonitor, HealthParams, HealthReport
+from kinectd.services.health import (
+    EventWindow,
+    HealthMonitor,
+    HealthParams,
+    HealthReport,
+    percentiles_ms,
+)
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams, skip_backlog
@@ -126,15 +130,7 @@ class LatencyWindow:
         self._ns.append(latency_ns)
 
     def percentiles_ms(self) -> dict[str, float | None]:
-        if not self._ns:
-            return {"p50": None, "p95": None, "p99": None}
-        values = np.fromiter(self._ns, dtype=np.float64) / 1e6
-        p50, p95, p99 = np.percentile(values, [50, 95, 99])
-        return {
-            "p50": round(float(p50), 3),
-            "p95": round(float(p95), 3),
-            "p99": round(float(p99), 3),
-        }
+        return percentiles_ms(self._ns)
 
 
 class FusionService:

@@ -254,7 +254,7 @@ class HealthMonitor:
         skeletons_per_s = len(self._outputs) / span_s
         complete = sum(1 for _, c in self._sets if c)
         share = complete / len(self._sets) if self._sets else None
-        latency = _percentiles_ms([o.latency_ns for o in self._outputs])
+        latency = percentiles_ms([o.latency_ns for o in self._outputs])
         jumps = [o.jump for o in self._outputs if o.jump is not None]
         speeds = [o.speed_m_s for o in self._outputs if o.speed_m_s is not None]
         reasons = [*self._stall(now_ns)]
@@ -362,7 +362,8 @@ class HealthMonitor:
         return out
 
 
-def _percentiles_ms(latencies_ns: Sequence[int]) -> dict[str, float | None]:
+def percentiles_ms(latencies_ns: Sequence[int]) -> dict[str, float | None]:
+    """p50, p95 and p99 of durations in ns, in milliseconds (None without any)."""
     if not latencies_ns:
         return {"p50": None, "p95": None, "p99": None}
     values = np.asarray(latencies_ns, dtype=np.float64) / 1e6
