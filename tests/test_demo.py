@@ -35,8 +35,11 @@ def test_demo_runs_the_live_pipeline_and_writes_a_report(tmp_path: Path) -> None
     best = report["methods"]["best_single"]["mpjpe_m"]
     assert unified < best  # the fused skeleton beats the best sensor alone
     assert unified < 0.08
+    live_skeletons = report["frames"]  # what the demo's own subscriber received
+    assert live_skeletons >= 30  # a second of the 3 s take at least (the rate: bench/pipeline.py)
     topics = {t.topic: t.messages for t in summarize(out / "session.mcap").topics}
-    assert topics["skeleton.unified"] >= 60  # ~3 s at 30 per second, recorded from the bus
+    # The recorder subscribed before the take began: it has every skeleton the bus carried.
+    assert topics["skeleton.unified"] >= live_skeletons
     assert topics["status.fusion"] >= 1
     assert not any(t.startswith("frame.") for t in topics)  # the frames stay out
     for sensor in ("k0", "k1", "k2", "k3"):

@@ -37,6 +37,7 @@ import numpy as np
 from kinectd.client import Subscriber
 from kinectd.config import Config
 from kinectd.config_dump import dump_config
+from kinectd.errors import KinectdError
 from kinectd.offline.evaluate import evaluate, format_table, write_json
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.protocol.codec import decode
@@ -63,6 +64,11 @@ log = logging.getLogger(__name__)
 
 LIVE_LINE_PERIOD_S = 0.5
 QUIET_END_S = 3.0  # the take is over when no skeleton came for this long
+RECORDER_START_TIMEOUT_S = 60.0
+
+
+class DemoError(KinectdError):
+    """The demo's pipeline could not start (its log names why)."""
 
 
 @dataclass(frozen=True)
@@ -144,21 +150,26 @@ def _run_pipeline(
 ) -> list[SkeletonMessage]:
     log_file = (request.out_dir / "pipeline.log").open("wb")
     topics = ["--topic", "skeleton.", "--topic", "status.", "--topic", "calibration."]
-    run = subprocess.Popen(
-        _kinectd("run", "--config", str(config_path), "--once"),
-        stdout=log_file,
-        stderr=log_file,
-    )
+    session = request.out_dir / "session.mcap"
+    session.unlink(missing_ok=True)
     record = subprocess.Popen(
         _kinectd(
             "record",
             "--config",
             str(config_path),
             "--out",
-            str(request.out_dir / "session.mcap"),
+            str(session),
             *topics,
         ),
         stdout=subprocess.DEVNULL,
+        stderr=log_file,
+    )
+    # The recorder opens its file once it has subscribed: the take starts only then, or a
+    # recorder slow to start on a loaded machine misses its beginning.
+    _wait_for_recorder(record, session)
+    run = subprocess.Popen(
+        _kinectd("run", "--config", str(config_path), "--once"),
+        stdout=log_file,
         stderr=log_file,
     )
     out.write(
@@ -175,6 +186,18 @@ def _run_pipeline(
         for process in (run, record):
             _stop(process)
         log_file.close()
+
+
+def _wait_for_recorder(record: subprocess.Popen[bytes], session: Path) -> None:
+    deadline = time.monotonic() + RECORDER_START_TIMEOUT_S
+    while not session.exists():
+        if record.poll() is not None:
+            raise DemoError(f"kinectd record exited ({record.returncode}) before writing {session}")
+        if time.monotonic() > deadline:
+            raise DemoError(
+                f"kinectd record did not open {session} in {RECORDER_START_TIMEOUT_S:g} s"
+            )
+        time.sleep(0.05)
 
 
 def _watch(

@@ -26,6 +26,7 @@ import         ``TakeImportError`` (offline.importers), ``BvhError`` (sim.bvh)
 tracker        ``TrackerUnavailableError`` (tracking.blazepose), ``TrackError`` (offline.track)
 viewer         ``ViewerUnavailableError`` (viewer.rerun_log)
 control        ``ControlError`` (client)
+demo           ``DemoError`` (demo)
 =============  ========================================================================
 """
 
