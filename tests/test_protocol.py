@@ -2,11 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
+
 import msgpack
 import numpy as np
 import pytest
 
-from kinectd.fusion.types import SensorCalibration, SkeletonFlag, Terms, UnifiedSkeleton
+from kinectd.fusion.types import (
+    FaceResult,
+    FrameFeatures,
+    SensorCalibration,
+    SkeletonFlag,
+    Terms,
+    UnifiedSkeleton,
+)
 from kinectd.geometry.camera import Intrinsics, kinect_v1_rgb_from_depth, look_at
 from kinectd.protocol.codec import (
     PROTOCOL_MAJOR,
@@ -217,3 +227,79 @@ def test_reserved_header_keys_and_bad_topics_rejected() -> None:
         encode("has space", {})
     with pytest.raises(ProtocolError, match="cannot travel"):
         encode("a.b", {}, {"x": np.zeros(2, dtype=np.complex64)})
+
+
+def _features(with_box: bool = True, face: FaceResult | None = None) -> FrameFeatures:
+    rng = np.random.default_rng(5)
+    normals = rng.normal(size=(20, 3)).astype(np.float32)
+    normals[3] = np.nan  # no normal at this joint
+    return FrameFeatures(
+        normals_sensor=normals,
+        surface_depth_m=rng.uniform(0.5, 4.0, 20).astype(np.float32),
+        body_box_px=np.array([10, 20, 300, 470], dtype=np.int32) if with_box else None,
+        face=face,
+    )
+
+
+@pytest.mark.parametrize("face", [None, FaceResult(True, None, 0.0), FaceResult(False, True, 66.5)])
+def test_compact_frame_carries_its_features_exactly(face: FaceResult | None) -> None:
+    msg = dataclasses.replace(_frame(with_images=False), features=_features(face=face))
+    parts = encode_message(msg)
+    back = decode_frame(parts)
+    assert back.features is not None
+    assert msg.features is not None
+    np.testing.assert_array_equal(back.features.normals_sensor, msg.features.normals_sensor)
+    np.testing.assert_array_equal(back.features.surface_depth_m, msg.features.surface_depth_m)
+    np.testing.assert_array_equal(back.features.body_box_px, msg.features.body_box_px)
+    assert back.features.face == face
+    assert back.to_sensor_frame().features is back.features
+    assert sum(len(p) for p in parts) < 20_000  # the compact frame's target
+
+
+def test_frame_of_an_older_capture_has_no_features() -> None:
+    msg = _frame(with_images=False)
+    assert decode_frame(encode_message(msg)).features is None
+    no_box = dataclasses.replace(msg, features=_features(with_box=False))
+    back = decode_frame(encode_message(no_box)).features
+    assert back is not None
+    assert back.body_box_px is None
+
+
+@pytest.mark.parametrize(
+    ("features", "expected"),
+    [
+        (
+            FrameFeatures(np.zeros((19, 3), np.float32), np.zeros(20, np.float32)),
+            "'feat_normals_sensor' has shape (19, 3), expected (20, 3)",
+        ),
+        (
+            FrameFeatures(np.zeros((20, 3), np.float32), np.zeros(21, np.float32)),
+            "'feat_surface_depth_m' has shape (21,), expected (20,)",
+        ),
+        (
+            FrameFeatures(
+                np.zeros((20, 3), np.float32), np.zeros(20, np.float32), np.zeros(3, np.int32)
+            ),
+            "'feat_body_box_px' has shape (3,), expected (4,)",
+        ),
+    ],
+)
+def test_feature_block_of_the_wrong_shape_is_rejected_by_name(
+    features: FrameFeatures, expected: str
+) -> None:
+    msg = dataclasses.replace(_frame(with_images=False), features=features)
+    with pytest.raises(ProtocolError, match=re.escape(expected)):
+        decode_frame(encode_message(msg))
+
+
+@pytest.mark.parametrize(
+    "face",
+    [{"frontal": 1, "profile": None, "age_ms": 0}, {"frontal": True, "age_ms": -1.0}, "yes"],
+)
+def test_bad_face_result_is_rejected_by_name(face: object) -> None:
+    msg = dataclasses.replace(_frame(with_images=False), features=_features())
+    env = decode(encode_message(msg))
+    header = {k: v for k, v in env.header.items() if k not in ("v", "buffers")}
+    header["face"] = face
+    with pytest.raises(ProtocolError, match="header 'face'"):
+        decode_frame(encode(env.topic, header, dict(env.arrays)))

@@ -52,6 +52,46 @@ class SensorCalibration:
 
 
 @dataclass(frozen=True)
+class FaceResult:
+    """A face search a capture process ran on its own RGB around its own head joint.
+
+    Attributes:
+        frontal: the frontal cascade found a face in the search region.
+        profile: a profile cascade found one (None: not run, because the frontal one hit
+            first or the detector has no profile cascade).
+        age_ms: how long before this frame's exposure the search ran (0: on this frame's
+            RGB). A capture searches every ``face_period_ms`` and repeats its last result
+            in the frames between.
+    """
+
+    frontal: bool
+    profile: bool | None
+    age_ms: float
+
+
+@dataclass(frozen=True)
+class FrameFeatures:
+    """What the fusion needs from a sensor's depth and RGB, computed where the images are:
+    in the capture process (protocol 1.3, ``frame.<sensor>``'s ``feat_*`` buffers).
+
+    Attributes:
+        normals_sensor: (J, 3) float32 outward unit surface normals at the joints, in the
+            sensor frame, from the sensor's own organized cloud (the ``cloud = "own"``
+            normals); NaN where there is no normal (too few depth points, not planar).
+        surface_depth_m: (J,) float32 depth (z, metres) of the sensor's own depth image at
+            each joint's projection, for the occlusion test O; NaN where there is none.
+        body_box_px: optional (4,) int32 ``x0, y0, x1, y1`` (half-open) of the tracked
+            user's pixels in the depth image (player index, else None).
+        face: the face search on this sensor's RGB (None: no RGB or no search).
+    """
+
+    normals_sensor: npt.NDArray[np.float32]
+    surface_depth_m: npt.NDArray[np.float32]
+    body_box_px: npt.NDArray[np.int32] | None = None
+    face: FaceResult | None = None
+
+
+@dataclass(frozen=True)
 class SensorFrame:
     """One sensor's contribution to a frame set.
 
@@ -65,6 +105,9 @@ class SensorFrame:
         rgb: optional (H, W, 3) uint8 RGB image.
         skeleton_valid: False when the sensor tracked nobody in this frame (its joints are
             then ignored, but its depth still serves the normals and occlusion tests).
+        features: what the capture process computed from its own depth and RGB (None: a
+            frame of an older capture process or an imported take; the fusion then uses the
+            images if it has them).
     """
 
     sensor: str
@@ -75,6 +118,7 @@ class SensorFrame:
     depth_mm: npt.NDArray[np.uint16] | None = None
     rgb: npt.NDArray[np.uint8] | None = None
     skeleton_valid: bool = True
+    features: FrameFeatures | None = None
 
 
 @dataclass(frozen=True)

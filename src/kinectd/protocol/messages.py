@@ -14,6 +14,7 @@ Shapes: J joints, C sensors, H x W pixels.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -22,6 +23,8 @@ import numpy as np
 import numpy.typing as npt
 
 from kinectd.fusion.types import (
+    FaceResult,
+    FrameFeatures,
     SensorCalibration,
     SensorFrame,
     SkeletonFlag,
@@ -109,7 +112,8 @@ def _array(env: Envelope, name: str, shape: tuple[int | None, ...], dtype: str) 
     if len(a.shape) != len(shape) or any(
         want is not None and got != want for got, want in zip(a.shape, shape, strict=True)
     ):
-        pretty = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        dims = ["*" if s is None else str(s) for s in shape]
+        pretty = f"({dims[0]},)" if len(dims) == 1 else "(" + ", ".join(dims) + ")"
         raise ProtocolError(f"{env.topic}: buffer {name!r} has shape {a.shape}, expected {pretty}")
     return a
 
@@ -188,6 +192,9 @@ class FrameMessage:
     ``skeleton_source`` (protocol 1.2 on; "driver" when absent) says what made the skeleton:
     ``SKELETON_DRIVER``, ``SKELETON_BLAZEPOSE``, or ``SKELETON_NONE`` when nothing was asked
     for one (the sensor's ``skeleton = "none"``, or a frame the tracker skipped).
+    ``features`` (protocol 1.3 on) is what the capture computed from its own depth and RGB
+    (:class:`kinectd.fusion.types.FrameFeatures`); a compact frame carries it instead of
+    the images, which then travel on ``depth.<sensor>`` / ``rgb.<sensor>``.
     """
 
     sensor: str
@@ -205,6 +212,7 @@ class FrameMessage:
     player_index: npt.NDArray[np.uint8] | None = None
     topology: str = TOPOLOGY_KINECT_V1
     skeleton_source: str = SKELETON_DRIVER
+    features: FrameFeatures | None = None
 
     @property
     def topic(self) -> str:
@@ -225,6 +233,7 @@ class FrameMessage:
             depth_mm=self.depth_mm,
             rgb=self.rgb,
             skeleton_valid=self.skeleton_valid,
+            features=self.features,
         )
 
 
@@ -253,7 +262,63 @@ def encode_frame(msg: FrameMessage) -> list[bytes]:
         arrays["rgb"] = np.asarray(msg.rgb, dtype=np.uint8)
     if msg.player_index is not None:
         arrays["player_index"] = np.asarray(msg.player_index, dtype=np.uint8)
+    if msg.features is not None:
+        header.update(_features_fields(msg.features))
+        arrays.update(_features_arrays(msg.features))
     return encode(frame_topic(msg.sensor), header, arrays)
+
+
+def _features_fields(features: FrameFeatures) -> dict[str, Any]:
+    face = features.face
+    return {
+        "features": True,
+        "face": None
+        if face is None
+        else {"frontal": face.frontal, "profile": face.profile, "age_ms": face.age_ms},
+    }
+
+
+def _features_arrays(features: FrameFeatures) -> dict[str, npt.NDArray[Any]]:
+    arrays: dict[str, npt.NDArray[Any]] = {
+        "feat_normals_sensor": np.asarray(features.normals_sensor, dtype=np.float32),
+        "feat_surface_depth_m": np.asarray(features.surface_depth_m, dtype=np.float32),
+    }
+    if features.body_box_px is not None:
+        arrays["feat_body_box_px"] = np.asarray(features.body_box_px, dtype=np.int32)
+    return arrays
+
+
+def _features(env: Envelope, joint_count: int) -> FrameFeatures | None:
+    """The frame's feature block (1.3), None when it has none (an older capture process)."""
+    if not _get(env, "features", bool, optional=True):
+        return None
+    return FrameFeatures(
+        normals_sensor=_array(env, "feat_normals_sensor", (joint_count, 3), "<f4"),
+        surface_depth_m=_array(env, "feat_surface_depth_m", (joint_count,), "<f4"),
+        body_box_px=_optional_array(env, "feat_body_box_px", (4,), "<i4"),
+        face=_face(env),
+    )
+
+
+def _face(env: Envelope) -> FaceResult | None:
+    value = _get(env, "face", dict, optional=True)
+    if value is None:
+        return None
+    frontal, profile, age_ms = value.get("frontal"), value.get("profile"), value.get("age_ms")
+    ok = (
+        isinstance(frontal, bool)
+        and (profile is None or isinstance(profile, bool))
+        and isinstance(age_ms, int | float)
+        and not isinstance(age_ms, bool)
+        and math.isfinite(age_ms)
+        and age_ms >= 0
+    )
+    if not ok:
+        raise ProtocolError(
+            f"{env.topic}: header 'face' = {short_repr(value)}, expected "
+            "{frontal: bool, profile: bool or nil, age_ms: number >= 0}"
+        )
+    return FaceResult(frontal, profile, float(age_ms))
 
 
 def frame_from_envelope(env: Envelope) -> FrameMessage:
@@ -285,6 +350,7 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
         topology=topology,
         # 1.0 and 1.1 writers had only the drivers' skeletons.
         skeleton_source=_get(env, "skeleton_source", str, optional=True) or SKELETON_DRIVER,
+        features=_features(env, joints.shape[0]),
     )
 
 
