@@ -40,6 +40,7 @@ import contextlib
 import dataclasses
 import enum
 import ipaddress
+import itertools
 import json
 import math
 import os
@@ -49,18 +50,21 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from kinectd.config import Config, SensorDriver, SyncClock, ring_sensors
+from kinectd.client import Controller
+from kinectd.config import Config, SensorDriver, SyncClock, load_config, ring_sensors
 from kinectd.config_dump import dump_config
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
+from kinectd.protocol.codec import ProtocolError, decode
+from kinectd.protocol.messages import SkeletonMessage, skeleton_from_envelope
 from kinectd.recording.mcap_file import Compression
 from kinectd.services.supervisor import die_with_parent
-from kinectd.transport import authorize_key, generate_keys
+from kinectd.transport import CurveKeys, Subscriber, Transport, authorize_key, generate_keys
 
 PREFIX = "kdmh"  # every namespace made here is kdmh<pid>-f or kdmh<pid>-c<i>
 BENCH_NET = ipaddress.ip_network("198.18.0.0/15")
@@ -78,7 +82,7 @@ STOP_TIMEOUT_S = 10.0
 SAMPLE_PERIOD_S = 0.5
 TAKE_SECONDS = 6.0
 FRAME_RATE_HZ = 30.0
-STATUS_TOPIC = "status.fusion"
+CLEAN_UP_SIGNALS = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
 UNIFIED_TOPIC = "skeleton.unified"
 
 
@@ -165,7 +169,6 @@ class Star:
         self.fusion = f"{tag}-f"
         self.rate = rate
         self.links = [_link(i, f"{tag}-c{i}") for i in range(hosts)]
-        self._made: list[str] = []
 
     @property
     def namespaces(self) -> list[str]:
@@ -175,7 +178,6 @@ class Star:
         atexit.register(self.remove)  # a second net behind the callers' finally
         for name in self.namespaces:
             _ip("ip", "netns", "add", name)
-            self._made.append(name)
             _ip("ip", "-n", name, "link", "set", "lo", "up")
         for link in self.links:
             self._build_link(link)
@@ -197,12 +199,11 @@ class Star:
             )  # fmt: skip
 
     def remove(self) -> list[str]:
-        """Delete every namespace made (their veths and qdiscs go with them); what is left."""
-        for name in reversed(self._made):
+        """Delete this star's namespaces (their veths and qdiscs go with them), also one
+        whose ``ip netns add`` an interruption cut short; the names still there after."""
+        for name in reversed([n for n in our_namespaces() if n in self.namespaces]):
             _ip("ip", "netns", "del", name, check=False)
-        self._made.clear()
-        left = [n for n in our_namespaces() if n in self.namespaces]
-        return left
+        return [n for n in our_namespaces() if n in self.namespaces]
 
     def qdisc_stats(self) -> dict[str, dict[str, int]]:
         """tbf counters per link end ("k0.capture", "k0.fusion"): sent bytes, drops, overlimits."""
@@ -214,7 +215,7 @@ class Star:
             ):
                 shown = _ip("tc", "-n", ns, "-s", "-j", "qdisc", "show", "dev", dev, check=False)
                 rows = json.loads(shown.stdout) if shown.returncode == 0 else []
-                tbf = next((r for r in rows if r.get("kind") == "tbf"), {})
+                tbf: dict[str, Any] = next((r for r in rows if r.get("kind") == "tbf"), {})
                 out[f"k{link.index}.{side}"] = {
                     k: int(tbf.get(k, 0)) for k in ("bytes", "drops", "overlimits")
                 }
@@ -225,17 +226,15 @@ def _link(i: int, namespace: str) -> Link:
     net = ipaddress.ip_network(f"198.18.{i}.0/30")
     if not net.subnet_of(BENCH_NET):  # type: ignore[arg-type]
         raise ValueError(f"{net} is outside {BENCH_NET}")
-    return Link(
-        i, namespace, FUSION_IF.format(i=i), CAPTURE_IF, str(net[1]), str(net[2])
-    )
+    return Link(i, namespace, FUSION_IF.format(i=i), CAPTURE_IF, str(net[1]), str(net[2]))
 
 
 # ----------------------------------------------------------------------------- the rig
 
 
-def simulated_take(folder: Path, sensors: int, seconds: float, frames: FrameContent) -> dict[
-    str, Path
-]:
+def simulated_take(
+    folder: Path, sensors: int, seconds: float, frames: FrameContent
+) -> dict[str, Path]:
     """One lz4 file per sensor (made once per size, length and content in ``folder``)."""
     take_dir = folder / f"multihost-walk_circle-{sensors}x{seconds:g}s-{frames.value}"
     take = take_dir / "take.mcap"
@@ -397,9 +396,7 @@ def take_sample(star: Star, fusion_pid: int, capture_pids: Sequence[int]) -> Sam
         r, t = dev.get(link.fusion_if, (0, 0))
         rx[f"k{link.index}"], tx[f"k{link.index}"] = r, t
     pids = [fusion_pid, *capture_pids]
-    return Sample(
-        time.monotonic_ns(), _cpu_s(pids), rx, tx, sum(tcp_retransmits(p) for p in pids)
-    )
+    return Sample(time.monotonic_ns(), _cpu_s(pids), rx, tx, sum(tcp_retransmits(p) for p in pids))
 
 
 # ----------------------------------------------------------------------------- the probe
@@ -407,12 +404,6 @@ def take_sample(star: Star, fusion_pid: int, capture_pids: Sequence[int]) -> Sam
 
 def probe_main(args: argparse.Namespace) -> int:
     """``_probe``: runs inside the fusion namespace; one JSON object on stdout."""
-    from kinectd.client import Controller
-    from kinectd.config import load_config
-    from kinectd.protocol.codec import ProtocolError, decode
-    from kinectd.protocol.messages import skeleton_from_envelope
-    from kinectd.transport import CurveKeys, Transport
-
     cfg = load_config(args.config)
     base, sec = args.config.parent, cfg.security
     keys = CurveKeys.from_files(
@@ -425,18 +416,7 @@ def probe_main(args: argparse.Namespace) -> int:
             [f"tcp://127.0.0.1:{SKELETON_PORT}"], topics=[UNIFIED_TOPIC], hwm=100_000
         )
         control = Controller(f"tcp://127.0.0.1:{CONTROL_PORT}", transport=transport)
-        started = time.monotonic()
-        deadline = started + args.startup_timeout_s
-        while time.monotonic() < deadline:  # the handshake: a skeleton of every sensor
-            parts = sub.recv(0.2)
-            try:
-                fused = 0 if parts is None else len(skeleton_from_envelope(decode(parts)).fused)
-            except ProtocolError:
-                out["bad_messages"] += 1
-                continue
-            if fused == len(cfg.sensors):
-                out["first_skeleton_s"] = time.monotonic() - started
-                break
+        out["first_skeleton_s"] = _first_complete_set(sub, len(cfg.sensors), args, out)
         if out["first_skeleton_s"] is None:
             out["error"] = f"no skeleton of all sensors within {args.startup_timeout_s:g} s"
             return _emit(out)
@@ -445,27 +425,51 @@ def probe_main(args: argparse.Namespace) -> int:
             sub.recv(0.1)
         out["status_before"] = control.command("status")["status"]
         out["t0_ns"] = time.monotonic_ns()
-        rows: list[list[Any]] = []
-        end_ns = out["t0_ns"] + round(args.seconds * 1e9)
-        cap = round(args.seconds * FRAME_RATE_HZ * 4) + 100  # bounded: 4x the frame rate
-        while time.monotonic_ns() < end_ns and len(rows) < cap:
-            parts = sub.recv(0.1)
-            if parts is None:
-                continue
-            got_ns = time.monotonic_ns()
-            try:
-                m = skeleton_from_envelope(decode(parts))
-            except ProtocolError:
-                out["bad_messages"] += 1
-                continue
-            fused = {f.sensor: [f.seq, f.host_ts_ns] for f in m.fused}
-            rows.append([got_ns, m.seq, fused])
+        out["skeletons"] = _window(sub, out["t0_ns"] + round(args.seconds * 1e9), args, out)
         out["t1_ns"] = time.monotonic_ns()
         out["status_after"] = control.command("status")["status"]
-        out["skeletons"] = rows
     finally:
         transport.close()
     return _emit(out)
+
+
+def _skeleton(parts: list[bytes] | None, out: dict[str, Any]) -> SkeletonMessage | None:
+    if parts is None:
+        return None
+    try:
+        return skeleton_from_envelope(decode(parts))
+    except ProtocolError:
+        out["bad_messages"] += 1
+        return None
+
+
+def _first_complete_set(
+    sub: Subscriber, sensors: int, args: argparse.Namespace, out: dict[str, Any]
+) -> float | None:
+    """The handshake: seconds until a skeleton fused every sensor (None: not in time)."""
+    started = time.monotonic()
+    deadline = started + args.startup_timeout_s
+    while time.monotonic() < deadline:
+        m = _skeleton(sub.recv(0.2), out)
+        if m is not None and len(m.fused) == sensors:
+            return time.monotonic() - started
+    return None
+
+
+def _window(
+    sub: Subscriber, end_ns: int, args: argparse.Namespace, out: dict[str, Any]
+) -> list[list[Any]]:
+    """[received_ns, seq, {sensor: [capture seq, capture host_ts_ns]}] per skeleton."""
+    rows: list[list[Any]] = []
+    cap = round(args.seconds * FRAME_RATE_HZ * 4) + 100  # bounded: 4x the frame rate
+    while time.monotonic_ns() < end_ns and len(rows) < cap:
+        parts = sub.recv(0.1)
+        got_ns = time.monotonic_ns()
+        m = _skeleton(parts, out)
+        if m is not None:
+            fused = {f.sensor: [f.seq, f.host_ts_ns] for f in m.fused}
+            rows.append([got_ns, m.seq, fused])
+    return rows
 
 
 def _emit(out: dict[str, Any]) -> int:
@@ -497,6 +501,7 @@ class RunResult:
     samples: list[Sample]
     qdisc: dict[str, dict[str, int]]
     leftover_namespaces: list[str]
+    pids: list[int]  # every process started (ip netns exec ... kinectd, the probe)
     logs: dict[str, str] = field(default_factory=dict)
 
 
@@ -516,19 +521,23 @@ def run_rig(options: RunOptions, folder: Path) -> RunResult:
     try:
         star.build()
         config_path, cfg = rig_config(folder, star, recordings, options.sync_clock)
-        probe, samples, captures, fusion = _run_processes(
-            star, cfg, config_path, options, folder, processes
-        )
+        probe, samples = _run_processes(star, cfg, config_path, options, folder, processes)
         qdisc = star.qdisc_stats()
     finally:
-        for p in reversed(processes):
-            p.stop()
-        left = star.remove()
+        # A second SIGTERM or Ctrl-C must not cut the clean-up short: held until it is done.
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, CLEAN_UP_SIGNALS)
+        try:
+            for p in reversed(processes):
+                p.stop()
+            left = star.remove()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
     logs = {p.log_path.stem: p.log_path.read_text(errors="replace")[-2000:] for p in processes}
     opts = {**dataclasses.asdict(options), "frames": options.frames.value}
     opts["sync_clock"] = options.sync_clock.value
     opts["takes"] = str(options.takes)
-    return RunResult(opts, probe, samples, qdisc, left, logs)
+    pids = [p.pid for p in processes]
+    return RunResult(opts, probe, samples, qdisc, left, pids, logs)
 
 
 def _run_processes(
@@ -538,7 +547,7 @@ def _run_processes(
     options: RunOptions,
     folder: Path,
     processes: list[NsProcess],
-) -> tuple[dict[str, Any], list[Sample], list[NsProcess], NsProcess]:
+) -> tuple[dict[str, Any], list[Sample]]:
     # Every sensor's replay starts at one instant, once all have started (kinectd run's way).
     epoch_ns = time.monotonic_ns() + round((2.0 + 0.75 * len(star.links)) * 1e9)
     captures = []
@@ -571,7 +580,7 @@ def _run_processes(
     stdout = probe.process.stdout
     text = stdout.read().decode() if stdout is not None else ""
     result: dict[str, Any] = json.loads(text) if text.strip() else {"error": "probe said nothing"}
-    return result, samples, captures, fusion
+    return result, samples
 
 
 def _sample_until_done(
@@ -670,7 +679,7 @@ def _links(result: RunResult, t0: int, t1: int, sensors: Sequence[str]) -> dict[
     for name in sensors:
         rates = [
             (b.rx_bytes[name] - a.rx_bytes[name]) / ((b.t_ns - a.t_ns) / 1e9)
-            for a, b in zip(w, w[1:], strict=False)
+            for a, b in itertools.pairwise(w)
             if b.t_ns > a.t_ns
         ]
         q = result.qdisc
@@ -678,7 +687,8 @@ def _links(result: RunResult, t0: int, t1: int, sensors: Sequence[str]) -> dict[
             "rx_bytes_per_s": _round(_window_rate(w, t0, t1, lambda s, n=name: s.rx_bytes[n]), 0),
             "rx_bytes_per_s_median": _round(_median(rates), 0),
             "tx_bytes_per_s": _round(_window_rate(w, t0, t1, lambda s, n=name: s.tx_bytes[n]), 0),
-            "rx_bytes_total": w[-1].rx_bytes[name] if w else 0,
+            # Since the link was made, up to the last sample (after the probe ended).
+            "rx_bytes_total": result.samples[-1].rx_bytes[name] if result.samples else 0,
             "tbf_drops_capture_side": q.get(f"{name}.capture", {}).get("drops"),
             "tbf_overlimits_capture_side": q.get(f"{name}.capture", {}).get("overlimits"),
             "tbf_drops_fusion_side": q.get(f"{name}.fusion", {}).get("drops"),
@@ -693,7 +703,7 @@ def _loss(probe: dict[str, Any], rows: Sequence[Any], sensors: Sequence[str]) ->
     for name in sensors:
         seqs = sorted({fused[name][0] for _, _, fused in rows if name in fused})
         span = seqs[-1] - seqs[0] + 1 if seqs else 0
-        restarts = sum(1 for a, b in zip(seqs, seqs[1:], strict=False) if b < a)
+        restarts = sum(1 for a, b in itertools.pairwise(seqs) if b < a)
         per_sensor[name] = {
             "frames_fused": len(seqs),
             "seq_span": span,
@@ -708,8 +718,7 @@ def _loss(probe: dict[str, Any], rows: Sequence[Any], sensors: Sequence[str]) ->
         "sensors": per_sensor,
         "incomplete_sets": sum(1 for _, _, fused in rows if len(fused) < len(sensors)),
         "sync": {k: after["sync"][k] - before["sync"][k] for k in sync_keys},
-        "bad_messages": sum(after["bad_messages"].values())
-        - sum(before["bad_messages"].values()),
+        "bad_messages": sum(after["bad_messages"].values()) - sum(before["bad_messages"].values()),
         "probe_bad_messages": probe["bad_messages"],
     }
 
@@ -807,8 +816,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     before = machine()
     print(f"{before['cores']} cores, load average {before['load_average']}")
-    with tempfile.TemporaryDirectory(prefix="kinectd-multihost-") as tmp:
-        result = run_rig(options, Path(tmp))
+    try:
+        with tempfile.TemporaryDirectory(prefix="kinectd-multihost-") as tmp:
+            result = run_rig(options, Path(tmp))
+    except (BenchInterruptedError, KeyboardInterrupt) as exc:
+        left = [n for n in our_namespaces() if n.startswith(f"{PREFIX}{os.getpid()}-")]
+        print(f"interrupted ({exc or 'SIGINT'}); namespaces left behind: {left or 'none'}")
+        return 130
     summary = summarize(result)
     after = machine()
     print_table(summary, options)
