@@ -416,9 +416,9 @@ def probe_main(args: argparse.Namespace) -> int:
             [f"tcp://127.0.0.1:{SKELETON_PORT}"], topics=[UNIFIED_TOPIC], hwm=100_000
         )
         control = Controller(f"tcp://127.0.0.1:{CONTROL_PORT}", transport=transport)
-        out["first_skeleton_s"] = _first_complete_set(sub, len(cfg.sensors), args, out)
+        out["first_skeleton_s"] = _every_sensor_fused(sub, len(cfg.sensors), args, out)
         if out["first_skeleton_s"] is None:
-            out["error"] = f"no skeleton of all sensors within {args.startup_timeout_s:g} s"
+            out["error"] = f"not every sensor fused within {args.startup_timeout_s:g} s"
             return _emit(out)
         warm_end = time.monotonic() + args.warm_up_s
         while time.monotonic() < warm_end:
@@ -443,15 +443,20 @@ def _skeleton(parts: list[bytes] | None, out: dict[str, Any]) -> SkeletonMessage
         return None
 
 
-def _first_complete_set(
+def _every_sensor_fused(
     sub: Subscriber, sensors: int, args: argparse.Namespace, out: dict[str, Any]
 ) -> float | None:
-    """The handshake: seconds until a skeleton fused every sensor (None: not in time)."""
+    """The handshake: seconds until every sensor has been in a fused skeleton (not
+    necessarily the same one: an overloaded rig may fuse few complete sets); None: not in
+    time."""
     started = time.monotonic()
     deadline = started + args.startup_timeout_s
+    seen: set[str] = set()
     while time.monotonic() < deadline:
         m = _skeleton(sub.recv(0.2), out)
-        if m is not None and len(m.fused) == sensors:
+        if m is not None:
+            seen |= {f.sensor for f in m.fused}
+        if len(seen) == sensors:
             return time.monotonic() - started
     return None
 
@@ -753,8 +758,8 @@ def print_table(summary: dict[str, Any], options: RunOptions) -> None:
         loss = s["loss"]["sensors"][name]
         rx = link["rx_bytes_per_s"] or 0.0
         print(
-            f"| {name} | {rx / 1e6:.2f} | {(link['rx_bytes_per_s_median'] or 0) / 1e6:.2f} | "
-            f"{rx * 8 / 1e6:.0f} | {(link['tx_bytes_per_s'] or 0) / 1e3:.1f} | "
+            f"| {name} | {rx / 1e6:.3f} | {(link['rx_bytes_per_s_median'] or 0) / 1e6:.3f} | "
+            f"{rx * 8 / 1e6:.1f} | {(link['tx_bytes_per_s'] or 0) / 1e3:.1f} | "
             f"{link['tbf_drops_capture_side']} | {loss['frames_fused']} | "
             f"{loss['missing_by_seq']} | {loss['fusion_frames_received']} |"
         )
