@@ -416,6 +416,12 @@ def probe_main(args: argparse.Namespace) -> int:
             [f"tcp://127.0.0.1:{SKELETON_PORT}"], topics=[UNIFIED_TOPIC], hwm=100_000
         )
         control = Controller(f"tcp://127.0.0.1:{CONTROL_PORT}", transport=transport)
+        # Each capture's own count of frames published (status.capture.<sensor>, 1/s),
+        # over its link: what was sent, against what the fusion received and fused.
+        captures = transport.subscriber(
+            [s.endpoint for s in cfg.sensors], topics=["status.capture."], hwm=1000
+        )
+        out["capture_status"] = []
         out["first_skeleton_s"] = _every_sensor_fused(sub, len(cfg.sensors), args, out)
         if out["first_skeleton_s"] is None:
             out["error"] = f"not every sensor fused within {args.startup_timeout_s:g} s"
@@ -423,11 +429,17 @@ def probe_main(args: argparse.Namespace) -> int:
         warm_end = time.monotonic() + args.warm_up_s
         while time.monotonic() < warm_end:
             sub.recv(0.1)
+            _capture_statuses(captures, out)
         out["status_before"] = control.command("status")["status"]
         out["t0_ns"] = time.monotonic_ns()
-        out["skeletons"] = _window(sub, out["t0_ns"] + round(args.seconds * 1e9), args, out)
+        end_ns = out["t0_ns"] + round(args.seconds * 1e9)
+        out["skeletons"] = _window(sub, captures, end_ns, args, out)
         out["t1_ns"] = time.monotonic_ns()
         out["status_after"] = control.command("status")["status"]
+        post_end = time.monotonic() + 1.5  # one more status of each capture after the window
+        while time.monotonic() < post_end:
+            captures.readable(0.1)
+            _capture_statuses(captures, out)
     finally:
         transport.close()
     return _emit(out)
@@ -461,8 +473,26 @@ def _every_sensor_fused(
     return None
 
 
+def _capture_statuses(captures: Subscriber, out: dict[str, Any]) -> None:
+    """[sensor, host_ts_ns, frames] of every capture status waiting (at most 100)."""
+    for _ in range(100):
+        parts = captures.recv(0.0)
+        if parts is None:
+            return
+        try:
+            header = decode(parts).header
+            sensor = str(header["component"]).removeprefix("capture.")
+            out["capture_status"].append([sensor, int(header["host_ts_ns"]), int(header["frames"])])
+        except (ProtocolError, KeyError, TypeError, ValueError):
+            out["bad_messages"] += 1
+
+
 def _window(
-    sub: Subscriber, end_ns: int, args: argparse.Namespace, out: dict[str, Any]
+    sub: Subscriber,
+    captures: Subscriber,
+    end_ns: int,
+    args: argparse.Namespace,
+    out: dict[str, Any],
 ) -> list[list[Any]]:
     """[received_ns, seq, {sensor: [capture seq, capture host_ts_ns]}] per skeleton."""
     rows: list[list[Any]] = []
@@ -470,6 +500,7 @@ def _window(
     while time.monotonic_ns() < end_ns and len(rows) < cap:
         parts = sub.recv(0.1)
         got_ns = time.monotonic_ns()
+        _capture_statuses(captures, out)
         m = _skeleton(parts, out)
         if m is not None:
             fused = {f.sensor: [f.seq, f.host_ts_ns] for f in m.fused}
@@ -710,6 +741,7 @@ def _loss(probe: dict[str, Any], rows: Sequence[Any], sensors: Sequence[str]) ->
         span = seqs[-1] - seqs[0] + 1 if seqs else 0
         restarts = sum(1 for a, b in itertools.pairwise(seqs) if b < a)
         per_sensor[name] = {
+            "published_in_window": _published(probe, name),
             "frames_fused": len(seqs),
             "seq_span": span,
             "missing_by_seq": span - len(seqs),
@@ -726,6 +758,22 @@ def _loss(probe: dict[str, Any], rows: Sequence[Any], sensors: Sequence[str]) ->
         "bad_messages": sum(after["bad_messages"].values()) - sum(before["bad_messages"].values()),
         "probe_bad_messages": probe["bad_messages"],
     }
+
+
+def _published(probe: dict[str, Any], sensor: str) -> float | None:
+    """Frames the capture published during the window, from its statuses' counts (1/s)
+    either side of it, interpolated to the window's ends."""
+    points = sorted((t, n) for s, t, n in probe.get("capture_status", []) if s == sensor)
+    t0, t1 = probe["t0_ns"], probe["t1_ns"]
+    before = [p for p in points if p[0] <= t0]
+    after = [p for p in points if p[0] >= t1]
+    if not before or not after:
+        return None
+    (ta, na), (tb, nb) = before[-1], after[0]
+    if tb <= ta:
+        return None
+    rate = (nb - na) / (tb - ta)
+    return round(float(rate * (t1 - t0)), 1)
 
 
 def machine() -> dict[str, Any]:
@@ -750,18 +798,19 @@ def print_table(summary: dict[str, Any], options: RunOptions) -> None:
     )
     header = (
         "| link | capture -> fusion MB/s (mean) | per-second median | Mbit/s | fusion -> capture"
-        " kB/s | tbf drops | frames fused | missing by seq | fusion received |"
+        " kB/s | tbf drops | published | fusion received | fused | missing by seq |"
     )
     print(header)
-    print("|---" * 9 + "|")
+    print("|---" * 10 + "|")
     for name, link in s["links"].items():
         loss = s["loss"]["sensors"][name]
         rx = link["rx_bytes_per_s"] or 0.0
         print(
             f"| {name} | {rx / 1e6:.3f} | {(link['rx_bytes_per_s_median'] or 0) / 1e6:.3f} | "
             f"{rx * 8 / 1e6:.1f} | {(link['tx_bytes_per_s'] or 0) / 1e3:.1f} | "
-            f"{link['tbf_drops_capture_side']} | {loss['frames_fused']} | "
-            f"{loss['missing_by_seq']} | {loss['fusion_frames_received']} |"
+            f"{link['tbf_drops_capture_side']} | {loss['published_in_window']} | "
+            f"{loss['fusion_frames_received']} | {loss['frames_fused']} | "
+            f"{loss['missing_by_seq']} |"
         )
     print(
         f"incomplete sets {s['loss']['incomplete_sets']} of {s['skeletons']}; matcher "
