@@ -740,8 +740,12 @@ def _loss(probe: dict[str, Any], rows: Sequence[Any], sensors: Sequence[str]) ->
         seqs = sorted({fused[name][0] for _, _, fused in rows if name in fused})
         span = seqs[-1] - seqs[0] + 1 if seqs else 0
         restarts = sum(1 for a, b in itertools.pairwise(seqs) if b < a)
+        published = _published(probe, name)
         per_sensor[name] = {
-            "published_in_window": _published(probe, name),
+            "published_in_window": published,
+            # Published but in no fused set: lost on the way, dropped by the matcher (late,
+            # out of tolerance) or by a worker that fell behind (sets skipped).
+            "not_fused": None if published is None else round(max(published - len(seqs), 0.0)),
             "frames_fused": len(seqs),
             "seq_span": span,
             "missing_by_seq": span - len(seqs),
@@ -798,10 +802,10 @@ def print_table(summary: dict[str, Any], options: RunOptions) -> None:
     )
     header = (
         "| link | capture -> fusion MB/s (mean) | per-second median | Mbit/s | fusion -> capture"
-        " kB/s | tbf drops | published | fusion received | fused | missing by seq |"
+        " kB/s | tbf drops | published | fusion received | fused | not fused | missing by seq |"
     )
     print(header)
-    print("|---" * 10 + "|")
+    print("|---" * 11 + "|")
     for name, link in s["links"].items():
         loss = s["loss"]["sensors"][name]
         rx = link["rx_bytes_per_s"] or 0.0
@@ -810,7 +814,7 @@ def print_table(summary: dict[str, Any], options: RunOptions) -> None:
             f"{rx * 8 / 1e6:.1f} | {(link['tx_bytes_per_s'] or 0) / 1e3:.1f} | "
             f"{link['tbf_drops_capture_side']} | {loss['published_in_window']} | "
             f"{loss['fusion_frames_received']} | {loss['frames_fused']} | "
-            f"{loss['missing_by_seq']} |"
+            f"{loss['not_fused']} | {loss['missing_by_seq']} |"
         )
     print(
         f"incomplete sets {s['loss']['incomplete_sets']} of {s['skeletons']}; matcher "
