@@ -29,7 +29,7 @@ second net); namespaces of an earlier run killed by SIGKILL (named ``kdmh<pid>-.
 no longer alive) are deleted at start. Every wait is bounded in time and every loop in count.
 
 Usage (root): python bench/multihost.py [--hosts 4] [--seconds 20] [--rate 1gbit]
-    [--frames full|depth|skeleton] [--sync-clock wall|monotonic|arrival] [--json OUT]
+    [--frames full|depth|skeleton] [--sync-clock wall|monotonic|arrival] [--plain] [--json OUT]
 """
 
 from __future__ import annotations
@@ -101,10 +101,17 @@ class NetnsUnavailableError(RuntimeError):
 # ----------------------------------------------------------------------------- namespaces
 
 
+class NetnsCommandError(RuntimeError):
+    """An ``ip`` or ``tc`` command failed (names it and what it said, e.g. a bad --rate)."""
+
+
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        args, capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S, check=check
+    done = subprocess.run(
+        args, capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S, check=False
     )
+    if check and done.returncode != 0:
+        raise NetnsCommandError(f"{' '.join(args)}: {done.stderr.strip()}")
+    return done
 
 
 def netns_problem() -> str | None:
@@ -266,10 +273,16 @@ def write_keys(folder: Path) -> None:
 
 
 def rig_config(
-    folder: Path, star: Star, recordings: dict[str, Path], sync_clock: SyncClock
+    folder: Path,
+    star: Star,
+    recordings: dict[str, Path],
+    sync_clock: SyncClock,
+    *,
+    curve: bool = True,
 ) -> tuple[Path, Config]:
     """config.toml: sensor i replays its file, bound on its capture namespace's address; the
-    fusion worker's sockets bind in the fusion namespace; CURVE on every socket."""
+    fusion worker's sockets bind in the fusion namespace; CURVE on every socket (unless
+    ``curve`` is False: plain tcp, to measure what CURVE costs)."""
     sensors = tuple(
         dataclasses.replace(
             s,
@@ -289,7 +302,7 @@ def rig_config(
     write_keys(folder / "keys")
     security = dataclasses.replace(
         base.security,
-        curve=True,
+        curve=curve,
         server_key="keys/server.key_secret",
         client_key="keys/client.key_secret",
         authorized_keys="keys/authorized",
@@ -406,9 +419,11 @@ def probe_main(args: argparse.Namespace) -> int:
     """``_probe``: runs inside the fusion namespace; one JSON object on stdout."""
     cfg = load_config(args.config)
     base, sec = args.config.parent, cfg.security
-    keys = CurveKeys.from_files(
-        base / sec.server_key, base / sec.client_key, base / sec.authorized_keys
-    )
+    keys = None
+    if sec.curve:
+        keys = CurveKeys.from_files(
+            base / sec.server_key, base / sec.client_key, base / sec.authorized_keys
+        )
     transport = Transport(keys)
     out: dict[str, Any] = {"first_skeleton_s": None, "bad_messages": 0}
     try:
@@ -524,6 +539,7 @@ class RunOptions:
     rate: str = "1gbit"
     frames: FrameContent = FrameContent.FULL
     sync_clock: SyncClock = SyncClock.WALL
+    curve: bool = True
     warm_up_s: float = 4.0
     take_s: float = TAKE_SECONDS
     takes: Path = Path("bench-out/takes")
@@ -556,7 +572,9 @@ def run_rig(options: RunOptions, folder: Path) -> RunResult:
     processes: list[NsProcess] = []
     try:
         star.build()
-        config_path, cfg = rig_config(folder, star, recordings, options.sync_clock)
+        config_path, cfg = rig_config(
+            folder, star, recordings, options.sync_clock, curve=options.curve
+        )
         probe, samples = _run_processes(star, cfg, config_path, options, folder, processes)
         qdisc = star.qdisc_stats()
     finally:
@@ -793,7 +811,7 @@ def print_table(summary: dict[str, Any], options: RunOptions) -> None:
     s = summary
     print(
         f"{options.hosts} capture hosts x 30 fps, {options.frames.value} frames, links tbf "
-        f"{options.rate}, CURVE, sync_clock {options.sync_clock.value}: "
+        f"{options.rate}, {'CURVE' if options.curve else 'plain tcp'}, sync_clock {options.sync_clock.value}: "
         f"{s['skeletons_per_s']} skeletons/s over {s['window_s']} s, latency p50 "
         f"{s['latency_p50_ms']} / p99 {s['latency_p99_ms']} ms (complete sets "
         f"{s['complete_latency_p50_ms']} / {s['complete_latency_p99_ms']} ms), complete sets "
@@ -842,6 +860,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--sync-clock", choices=[c.value for c in SyncClock], default=SyncClock.WALL.value
     )
+    p.add_argument(
+        "--plain", action="store_true", help="no CURVE (plain tcp): to measure what it costs"
+    )
     p.add_argument("--warm-up-s", type=float, default=4.0)
     p.add_argument("--take-seconds", type=float, default=TAKE_SECONDS)
     p.add_argument("--takes", type=Path, default=Path("bench-out/takes"))
@@ -868,6 +889,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rate=args.rate,
         frames=FrameContent(args.frames),
         sync_clock=SyncClock(args.sync_clock),
+        curve=not args.plain,
         warm_up_s=args.warm_up_s,
         take_s=args.take_seconds,
         takes=args.takes,
@@ -877,6 +899,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with tempfile.TemporaryDirectory(prefix="kinectd-multihost-") as tmp:
             result = run_rig(options, Path(tmp))
+    except NetnsCommandError as exc:
+        print(f"cannot build the hosts: {exc}", file=sys.stderr)
+        return 2
     except (BenchInterruptedError, KeyboardInterrupt) as exc:
         left = [n for n in our_namespaces() if n.startswith(f"{PREFIX}{os.getpid()}-")]
         print(f"interrupted ({exc or 'SIGINT'}); namespaces left behind: {left or 'none'}")
