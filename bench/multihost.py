@@ -811,7 +811,8 @@ def print_table(summary: dict[str, Any], options: RunOptions) -> None:
     s = summary
     print(
         f"{options.hosts} capture hosts x 30 fps, {options.frames.value} frames, links tbf "
-        f"{options.rate}, {'CURVE' if options.curve else 'plain tcp'}, sync_clock {options.sync_clock.value}: "
+        f"{options.rate}, {'CURVE' if options.curve else 'plain tcp'}, "
+        f"sync_clock {options.sync_clock.value}: "
         f"{s['skeletons_per_s']} skeletons/s over {s['window_s']} s, latency p50 "
         f"{s['latency_p50_ms']} / p99 {s['latency_p99_ms']} ms (complete sets "
         f"{s['complete_latency_p50_ms']} / {s['complete_latency_p99_ms']} ms), complete sets "
