@@ -1,4 +1,4 @@
-"""The live pipeline's commands: capture, run, fusion, listen, ctl, record, keys.
+"""The live pipeline's commands: capture, run, replay, fusion, listen, ctl, record, keys.
 
 Part of the top layer with :mod:`kinectd.cli`: signal handlers, the environment
 (``NOTIFY_SOCKET``, ``WATCHDOG_USEC``, ``FAKENECT_PATH``, ``STATE_DIRECTORY``) and process exit
@@ -72,6 +72,22 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="replay/sim: the host monotonic time (ns) at which the take starts, the same "
         "for every sensor's process (kinectd run sets it)",
     )
+    cap.add_argument(
+        "--rate", type=float, default=1.0, help="replay: play at this many times the recorded pace"
+    )
+    cap.add_argument(
+        "--origin-ns",
+        type=int,
+        default=None,
+        help="replay: the recorded stamp (ns) that plays at --epoch-ns (default: the file's "
+        "first frame; kinectd replay gives a session's files the same)",
+    )
+    cap.add_argument(
+        "--lap-ns",
+        type=int,
+        default=None,
+        help="replay, looped: the recorded length of a lap (default: the file's seconds)",
+    )
     # Set by `kinectd run`: end this process when that one ends (no orphans).
     cap.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
     _add_config(cap)
@@ -95,6 +111,8 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="play a fakenect dump on that freenect sensor (repeatable)",
     )
     _add_config(run)
+
+    _add_replay(sub)
 
     rec = sub.add_parser("record", help="record a running pipeline's messages to MCAP")
     rec.add_argument("--out", type=Path, required=True)
@@ -160,6 +178,32 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     keys = sub.add_parser("keys", help="generate CURVE key pairs for [security]")
     keys.add_argument("folder", type=Path)
     keys.add_argument("--client", action="append", default=[], help="more client names")
+
+
+def _add_replay(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    replay = sub.add_parser(
+        "replay",
+        help="put recordings back on the bus as live sensors through the fusion worker (or "
+        "--skeletons: the recorded skeletons) for an engine to subscribe to",
+    )
+    replay.add_argument(
+        "recordings",
+        type=Path,
+        nargs="+",
+        metavar="REC",
+        help="one recording, or one per sensor of a session (input.<sensor>.mcap)",
+    )
+    replay.add_argument("--loop", action="store_true", help="loop forever (default: once)")
+    replay.add_argument(
+        "--rate", type=float, default=1.0, help="times the recorded pace (e.g. 0.5, 2; default 1)"
+    )
+    replay.add_argument(
+        "--skeletons",
+        action="store_true",
+        help="publish the recorded skeleton.unified and status.* as they are (no fusion), "
+        "from the first subscriber on",
+    )
+    _add_config(replay)
 
 
 def _transport(cfg: Config, config_path: Path | None) -> Transport:
@@ -272,11 +316,108 @@ def _run(args: argparse.Namespace) -> int:
     return 1 if supervisor.failed() else 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    from kinectd.services.replay import check_rate
+
+    cfg = _config(args.config)
+    check_rate(args.rate, cfg.service.frame_rate_hz)
+    if args.skeletons:
+        return _replay_skeletons(args, cfg)
+    return _replay_frames(args, cfg)
+
+
+def _replay_frames(args: argparse.Namespace, cfg: Config) -> int:
+    """The recordings' sensors replayed by capture processes, fused by the fusion worker:
+    ``kinectd run``'s pipeline (kinectd.services.run) on a config made for them."""
+    import tempfile
+
+    from kinectd.clock import SystemClock
+    from kinectd.config_dump import dump_config
+    from kinectd.services.replay import TakeEnd, plan_replay, recordings_line, replay_config
+    from kinectd.services.run import RunOptions, missing_extras, pipeline_children
+    from kinectd.services.supervisor import Supervisor
+
+    plan = plan_replay(args.recordings)
+    missing = missing_extras(cfg)
+    for problem in missing:
+        log.error("replay: %s", problem)
+    if missing:
+        return 2
+    stop = _stop_on_signals()
+    with tempfile.TemporaryDirectory(prefix="kinectd-replay-") as folder:
+        pipeline = replay_config(cfg, plan, Path(folder), args.rate)
+        # Beside the given config: its relative paths (keys, an actor profile) still hold.
+        config_path = (
+            Path(folder) / "pipeline.toml"
+            if args.config is None
+            else args.config.parent / f".{args.config.stem}.replay-{os.getpid()}.toml"
+        )
+        config_path.write_text(dump_config(pipeline))
+        try:
+            options = RunOptions(
+                config_path,
+                once=not args.loop,
+                epoch_ns=time.monotonic_ns() + round(RUN_START_DELAY_S * 1e9),
+                rate=args.rate,
+                origin_ns=plan.origin_ns,
+                lap_ns=plan.lap_ns,
+            )
+            svc = pipeline.service
+            sys.stdout.write(
+                f"replaying {recordings_line(plan.recordings)} at {args.rate:g}x"
+                f"{', looped' if args.loop else ''}: skeleton.unified on "
+                f"{svc.skeleton_endpoint} (control {svc.control_endpoint}), from "
+                f"{RUN_START_DELAY_S:g} s on\n"
+            )
+            sys.stdout.flush()
+            clock = SystemClock()
+            supervisor = Supervisor(pipeline_children(pipeline, options, os.getpid()), clock)
+            take_end = TakeEnd(clock)
+            supervisor.run(
+                should_stop=lambda: (
+                    stop.is_set() or (not args.loop and take_end.over(supervisor.status()))
+                )
+            )
+        finally:
+            config_path.unlink(missing_ok=True)
+    return 1 if supervisor.failed() else 0
+
+
+def _replay_skeletons(args: argparse.Namespace, cfg: Config) -> int:
+    from kinectd.clock import SystemClock
+    from kinectd.services.replay import SkeletonReplay, skeleton_sources
+
+    paths = skeleton_sources(args.recordings)
+    stop = _stop_on_signals()
+    svc = cfg.service
+    transport = _transport(cfg, args.config)
+    try:
+        publisher = transport.xpublisher(svc.skeleton_endpoint, hwm=svc.subscriber_hwm)
+        replay = SkeletonReplay(paths, publisher, SystemClock(), rate=args.rate, loop=args.loop)
+        sys.stdout.write(
+            f"replaying the recorded skeleton.unified and status.* of "
+            f"{', '.join(p.name for p in paths)} at {args.rate:g}x"
+            f"{', looped' if args.loop else ''} on {svc.skeleton_endpoint}; waiting for a "
+            "subscriber\n"
+        )
+        sys.stdout.flush()
+        if replay.wait_for_subscriber(stop.is_set):
+            stats = replay.run(stop.is_set)
+            sys.stdout.write(
+                f"{stats.skeletons} skeletons and {stats.statuses} status messages in "
+                f"{stats.laps} laps, {stats.bad_messages} bad messages dropped\n"
+            )
+    finally:
+        transport.close()
+    return 0
+
+
 @_exits_on_bind_error(lambda args: f"capture {args.sensor}")
 def _capture(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import SensorDriver, capture_endpoint
     from kinectd.drivers.base import DriverError
+    from kinectd.drivers.replay import ReplayTiming
     from kinectd.services.capture import CaptureParams, CaptureService, capture_publisher
     from kinectd.services.drivers import driver_factory, frame_geometry, skeleton_tracker
     from kinectd.systemd import Notifier, watchdog_interval_s
@@ -309,6 +450,7 @@ def _capture(args: argparse.Namespace) -> int:
             loop=not args.once,
             fakenect=args.fakenect is not None,
             epoch_ns=args.epoch_ns,
+            timing=ReplayTiming(args.rate, args.origin_ns, args.lap_ns),
         )
         tracker = skeleton_tracker(sensor)  # before binding: a missing extra stops here
     except DriverError as exc:
@@ -621,6 +763,7 @@ def _keys(args: argparse.Namespace) -> int:
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "capture": _capture,
     "run": _run,
+    "replay": _replay,
     "record": _record,
     "fusion": _fusion,
     "listen": _listen,

@@ -211,9 +211,12 @@ class PacedDriver:
         loop: bool,
         clock: Clock,
         anchor: Anchor | None = None,
+        period_ns: int = 33_333_333,
     ) -> None:
         self._capabilities = capabilities
-        self._stream = PacedStream(self._lap, pacing=pacing, loop=loop, clock=clock, anchor=anchor)
+        self._stream = PacedStream(
+            self._lap, pacing=pacing, loop=loop, clock=clock, period_ns=period_ns, anchor=anchor
+        )
 
     def _lap(self, lap_number: int) -> Lap:
         raise NotImplementedError  # each driver says where its frames come from

@@ -1,11 +1,12 @@
-"""``replay`` driver: one sensor's frames from a recording, at the recorded pace or at once,
-optionally looped (the default driver of tests and the demo)."""
+"""``replay`` driver: one sensor's frames from a recording, at the recorded pace (or ``rate``
+times it) or at once, optionally looped (the default driver of tests and the demo)."""
 
 from __future__ import annotations
 
 import logging
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from kinectd.clock import Clock, SystemClock
@@ -16,6 +17,27 @@ from kinectd.protocol.messages import FRAME_PREFIX, FrameMessage, frame_from_env
 from kinectd.recording.mcap_file import read_metadata, read_recording, summarize
 
 log = logging.getLogger(__name__)
+
+FRAME_PERIOD_NS = 33_333_333  # a Kinect v1's 30 fps
+DEVICE_WRAP_US = 2**32  # device_ts_us is a 32-bit counter
+
+
+@dataclass(frozen=True)
+class ReplayTiming:
+    """How a sensor's recording plays: ``rate`` times the recorded pace; ``origin_ns``, the
+    recorded stamp that plays at the epoch (None: the file's first frame); ``lap_ns``, the
+    recorded length of a lap when looped (None: the file's ``seconds`` metadata, if any).
+    A session split into one file per sensor gives every file the same origin and lap."""
+
+    rate: float = 1.0
+    origin_ns: int | None = None
+    lap_ns: int | None = None
+
+
+def paced_ns(recorded_ns: int, origin_ns: int, rate: float) -> int:
+    """The stream time of a frame recorded at ``recorded_ns`` played ``rate`` times as fast
+    (``origin_ns`` stays where it is)."""
+    return origin_ns + round((recorded_ns - origin_ns) / rate)
 
 
 def driver_frame(msg: FrameMessage) -> DriverFrame:
@@ -44,13 +66,23 @@ class ReplayDriver(PacedDriver):
         loop: bool = False,
         clock: Clock | None = None,
         epoch_ns: int | None = None,
+        timing: ReplayTiming = ReplayTiming(),
     ) -> None:
         """``epoch_ns``: the clock time at which the recording's first frame (of any sensor)
-        plays, shared by the processes replaying its other sensors."""
+        plays, shared by the processes replaying its other sensors (``timing``: a shared time
+        origin and lap length for a session in several files, and the playback rate)."""
+        if not math.isfinite(timing.rate) or timing.rate <= 0:
+            raise DriverError(f"replay rate {timing.rate!r}: expected a number > 0")
         self._path = path
         self._topic = frame_topic(sensor)
+        self._rate = timing.rate
         self.bad_messages = 0
         first = self._first_frame()
+        self._first_device_us = first.device_ts_us
+        self._origin_ns = (
+            timing.origin_ns if timing.origin_ns is not None else self._first_stamp_ns()
+        )
+        take_ns = timing.lap_ns if timing.lap_ns is not None else self._take_ns()
         capabilities = Capabilities(
             depth=first.depth_mm is not None,
             rgb=first.rgb is not None,
@@ -59,10 +91,19 @@ class ReplayDriver(PacedDriver):
         anchor = (
             None
             if epoch_ns is None
-            else Anchor(epoch_ns, self._first_stamp_ns(), lap_ns=self._take_ns())
+            else Anchor(
+                epoch_ns,
+                self._origin_ns,
+                lap_ns=None if take_ns is None else round(take_ns / self._rate),
+            )
         )
         super().__init__(
-            capabilities, pacing=pacing, loop=loop, clock=clock or SystemClock(), anchor=anchor
+            capabilities,
+            pacing=pacing,
+            loop=loop,
+            clock=clock or SystemClock(),
+            anchor=anchor,
+            period_ns=round(FRAME_PERIOD_NS / self._rate),
         )
 
     def _take_ns(self) -> int | None:
@@ -107,5 +148,13 @@ class ReplayDriver(PacedDriver):
                 log.warning("%s: dropped a bad %s message: %s", self._path, self._topic, exc)
 
     def _lap(self, lap_number: int) -> Lap:
+        device_origin_us = self._first_device_us
         for t_ns, msg in self._messages():
-            yield t_ns, driver_frame(msg)
+            frame = driver_frame(msg)
+            if self._rate != 1.0:
+                # The device clock runs as fast as the host's played one (the fusion checks
+                # each sensor's device clock against its host stamps).
+                elapsed_us = (frame.device_ts_us - device_origin_us) % DEVICE_WRAP_US
+                device_us = (device_origin_us + round(elapsed_us / self._rate)) % DEVICE_WRAP_US
+                frame = replace(frame, device_ts_us=device_us)
+            yield paced_ns(t_ns, self._origin_ns, self._rate), frame

@@ -9,7 +9,7 @@ from pathlib import Path
 from kinectd.config import Registration, SensorConfig, SensorDriver, SkeletonSource
 from kinectd.drivers.base import Driver, DriverError, Pacing
 from kinectd.drivers.freenect import FreenectDriver, fakenect_library
-from kinectd.drivers.replay import ReplayDriver
+from kinectd.drivers.replay import ReplayDriver, ReplayTiming
 from kinectd.drivers.sim import SimDriver
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.registration import DepthRegistration
@@ -25,11 +25,13 @@ def driver_factory(
     loop: bool = True,
     fakenect: bool = False,
     epoch_ns: int | None = None,
+    timing: ReplayTiming | None = None,
 ) -> Callable[[], Driver]:
     """A function that opens the sensor's driver (called again after each failure).
 
     ``epoch_ns`` (replay, sim): when the take starts on the host's monotonic clock, shared
-    by every sensor's capture process so that their frames stay simultaneous.
+    by every sensor's capture process so that their frames stay simultaneous; ``timing``
+    (replay): the rate, and the time origin and lap length a session's files share.
 
     With ``fakenect`` a freenect sensor plays the dump folder the top layer named in
     ``FAKENECT_PATH`` through Debian's fakenect build of libfreenect.
@@ -57,7 +59,12 @@ def driver_factory(
         if recording is None:
             raise DriverError(f"sensor {sensor.name!r}: the replay driver needs --recording FILE")
         return lambda: ReplayDriver(
-            recording, sensor.name, pacing=pacing, loop=loop, epoch_ns=epoch_ns
+            recording,
+            sensor.name,
+            pacing=pacing,
+            loop=loop,
+            epoch_ns=epoch_ns,
+            timing=timing or ReplayTiming(),
         )
     if sensor.driver is SensorDriver.FREENECT:
         registered = sensor.registration is Registration.DEVICE

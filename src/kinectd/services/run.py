@@ -29,6 +29,11 @@ class RunOptions:
     fakenect_dumps: Mapping[str, Path] = field(default_factory=dict)  # sensor -> dump folder
     fusion: bool = True  # also run the fusion worker
     epoch_ns: int | None = None  # replay/sim sensors' shared take start (monotonic ns)
+    # replay sensors: rate x the recorded pace; the recorded stamp that plays at epoch_ns and
+    # the recorded lap length, shared by a session's files (None: each file's own).
+    rate: float = 1.0
+    origin_ns: int | None = None
+    lap_ns: int | None = None
 
 
 def missing_extras(cfg: Config, *, fusion: bool = True) -> list[str]:
@@ -95,14 +100,28 @@ def _capture_child(sensor: str, options: RunOptions, parent_pid: int) -> ChildSp
         argv.append("--once")
     if options.epoch_ns is not None:
         argv += ["--epoch-ns", str(options.epoch_ns)]
+    if options.rate != 1.0:
+        argv += ["--rate", repr(options.rate)]
+    if options.origin_ns is not None:
+        argv += ["--origin-ns", str(options.origin_ns)]
+    if options.lap_ns is not None:
+        argv += ["--lap-ns", str(options.lap_ns)]
     if sensor in options.fakenect_dumps:
         argv += ["--fakenect", str(options.fakenect_dumps[sensor])]
     return ChildSpec(name=f"capture.{sensor}", argv=tuple(argv))
 
 
-def replaying(cfg: Config, sockets: Path, recordings: Mapping[str, Path]) -> Config:
+def replaying(
+    cfg: Config,
+    sockets: Path,
+    recordings: Mapping[str, Path],
+    *,
+    private_service: bool = True,
+) -> Config:
     """``cfg`` with every sensor replaying its recording and every socket an ipc socket in
-    the folder ``sockets`` (the demo's and the benchmarks' pipeline on one machine)."""
+    the folder ``sockets`` (the demo's and the benchmarks' pipeline on one machine); with
+    ``private_service`` False the fusion worker keeps the config's skeleton and control
+    endpoints (``kinectd replay``: subscribers find it where they always do)."""
     sensors = tuple(
         dataclasses.replace(
             s,
@@ -112,6 +131,8 @@ def replaying(cfg: Config, sockets: Path, recordings: Mapping[str, Path]) -> Con
         )
         for s in cfg.sensors
     )
+    if not private_service:
+        return dataclasses.replace(cfg, sensors=sensors)
     service = dataclasses.replace(
         cfg.service,
         skeleton_endpoint=f"ipc://{sockets}/skeletons",
