@@ -116,8 +116,12 @@ def _add_tools(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     led.add_argument("--index", type=int, default=0, help="which 1414 motor (default 0)")
 
-    info = sub.add_parser("info", help="channels, durations, rates and drops of a recording")
-    info.add_argument("recording", type=Path)
+    info = sub.add_parser(
+        "info",
+        help="channels, durations, rates and drops of a recording (several: one session's "
+        "per-sensor recordings, and a summary of the session)",
+    )
+    info.add_argument("recordings", type=Path, nargs="+", metavar="RECORDING")
 
 
 def _add_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -312,8 +316,12 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     )
     _add_config(sim)
 
-    fuse = sub.add_parser("fuse", help="fuse a recording offline with the live fusion code")
-    fuse.add_argument("recording", type=Path)
+    fuse = sub.add_parser(
+        "fuse",
+        help="fuse a recording (or one session's per-sensor recordings, merged by time) "
+        "offline with the live fusion code",
+    )
+    fuse.add_argument("recordings", type=Path, nargs="+", metavar="RECORDING")
     fuse.add_argument("--out", type=Path, required=True, help="fused recording to write (.mcap)")
     fuse.add_argument(
         "--mode", choices=["select", "blend", "solve"], default=None, help="override fusion.mode"
@@ -470,7 +478,8 @@ def _fuse(args: argparse.Namespace) -> int:
         return 1
     profile_path = resolve_profile_path(params.bone_lengths.profile, args.config)
     request = FuseRequest(
-        recording=args.recording,
+        recording=args.recordings[0],
+        more=tuple(args.recordings[1:]),
         out=args.out,
         params=params,
         baselines=not args.no_baselines,
@@ -834,15 +843,20 @@ def _export_bvh(args: argparse.Namespace) -> None:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from kinectd.offline.info import format_info, recording_info, unreadable
+    from kinectd.offline.info import format_info, format_session, recording_info, unreadable
+    from kinectd.recording.session import session_problems
 
-    info = recording_info(args.recording)
-    sys.stdout.write(format_info(info))
-    problem = unreadable(info)
-    if problem is not None:
+    infos = [recording_info(path) for path in args.recordings]
+    problems = [p for p in (unreadable(info) for info in infos) if p is not None]
+    for info in infos:
+        sys.stdout.write(format_info(info))
+    if len(infos) > 1:
+        session = format_session(infos)
+        sys.stdout.write(session.text)
+        problems += session_problems(session.files)
+    for problem in problems:
         log.error("%s", problem)
-        return 1
-    return 0
+    return 1 if problems else 0
 
 
 def _view_problem(args: argparse.Namespace) -> str | None:

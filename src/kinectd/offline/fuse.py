@@ -23,6 +23,7 @@ needs nothing else.
 
 from __future__ import annotations
 
+import heapq
 import logging
 import time
 from collections.abc import Iterator, Mapping, Sequence
@@ -79,6 +80,7 @@ from kinectd.recording.mcap_file import (
     read_metadata,
     read_recording,
 )
+from kinectd.recording.session import read_session_file, sensor_files
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
@@ -103,6 +105,13 @@ class FuseRequest:
     # sensor -> world_from_sensor (4 x 4) replacing the recorded extrinsics (a calibrated
     # config applied to a recording made before, or imported without poses).
     extrinsics: Mapping[str, FloatArray] | None = None
+    # The session's other per-sensor recordings (the demo's input.<sensor>.mcap): their
+    # frames are merged with ``recording``'s by time.
+    more: tuple[Path, ...] = ()
+
+    @property
+    def recordings(self) -> tuple[Path, ...]:
+        return (self.recording, *self.more)
 
 
 @dataclass(frozen=True)
@@ -351,10 +360,34 @@ class MatchedSet:
     truths: list[TruthMessage | None]
 
 
+def _merged_frames(
+    recordings: Sequence[Path], inputs: _Inputs, stats: ReadStats
+) -> Iterator[FrameMessage]:
+    """The frames of one session's recordings in host-stamp order (each file is in order; a
+    truth precedes its frame in its file, so it is set aside before the frame comes)."""
+    if len(recordings) == 1:
+        return _frames(recordings[0], inputs, stats)
+    streams = [_frames(r, inputs, stats) for r in recordings]
+    return heapq.merge(*streams, key=lambda frame: frame.host_ts_ns)
+
+
+def session_sensors(recordings: Sequence[Path]) -> list[str]:
+    """The sensors of one recording (:func:`sensor_names`) or of several per-sensor
+    recordings of one session (SessionError naming the files when they are not one)."""
+    if len(recordings) == 1:
+        return sensor_names(recordings[0])
+    return list(sensor_files([read_session_file(r) for r in recordings]))
+
+
 def matched_sets(
-    recording: Path, sensors: Sequence[str], fps: float, inputs: _Inputs | None = None
+    recording: Path | Sequence[Path],
+    sensors: Sequence[str],
+    fps: float,
+    inputs: _Inputs | None = None,
 ) -> Iterator[MatchedSet]:
-    """The recording's frames matched into frame sets by host stamp, in time order."""
+    """The recording's frames (or those of one session's recordings, merged by time)
+    matched into frame sets by host stamp, in time order."""
+    recordings = [recording] if isinstance(recording, Path) else list(recording)
     inputs = inputs if inputs is not None else _Inputs(truths={})
     stats = ReadStats()
     period_ns = round(1e9 / fps)
@@ -374,7 +407,7 @@ def matched_sets(
         truths = [inputs.truths.pop((m.sensor, m.seq), None) for m in members]
         return MatchedSet(members, truths)
 
-    with Prefetch(_frames(recording, inputs, stats)) as frames:
+    with Prefetch(_merged_frames(recordings, inputs, stats)) as frames:
         for frame in frames:
             for frame_set in matcher.push(frame.sensor, frame.host_ts_ns, frame, frame.host_ts_ns):
                 yield emit(frame_set)
@@ -400,13 +433,19 @@ def run_fuse(
     counting the frames first would cost a pass over the whole file.
     """
     started = time.perf_counter()
-    sensors = sensor_names(request.recording)
+    sensors = session_sensors(request.recordings)
     if not sensors:
         raise RecordingError(f"{request.recording}: no frame.<sensor> messages to fuse")
     inputs = _Inputs(truths={})
+    # Several inputs: "sources" lists them (a viewer then finds no single image source).
+    source = (
+        {"source": str(request.recording)}
+        if not request.more
+        else {"sources": ",".join(map(str, request.recordings))}
+    )
     metadata = {
         "generator": f"kinectd {__version__} fuse",
-        "source": str(request.recording),
+        **source,
         "mode": request.params.mode.value,
         "sensors": ",".join(sensors),
         **{f"source.{k}": v for k, v in read_metadata(request.recording).items()},
@@ -419,7 +458,7 @@ def run_fuse(
     with RecordingWriter(request.out, metadata=metadata) as writer:
         job = _Job(request, sensors, writer, detector)
         ticker = Ticker(progress, None, "frame sets")
-        for matched in matched_sets(request.recording, sensors, request.fps, inputs):
+        for matched in matched_sets(request.recordings, sensors, request.fps, inputs):
             if request.extrinsics is None:
                 job.fuse(matched)
             else:

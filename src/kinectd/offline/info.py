@@ -1,4 +1,6 @@
-"""``kinectd info``: what a recording holds: channels, durations, rates and dropped frames.
+"""``kinectd info``: what a recording holds: channels, durations, rates and dropped frames;
+given one session's per-sensor recordings, also a summary of the session (which file holds
+each sensor, the common span; kinectd.recording.session says when files are not one).
 
 Drops are counted from the device's frame counter: a ``frame.<sensor>`` message carries
 ``frame_index``, which skips the frames the sensor or the host lost, so the gaps between
@@ -17,6 +19,7 @@ from pathlib import Path
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import FRAME_PREFIX
 from kinectd.recording.mcap_file import RecordingSummary, read_recording, summarize
+from kinectd.recording.session import SessionFile, session_file
 
 
 @dataclass
@@ -108,3 +111,33 @@ def format_info(info: RecordingInfo) -> str:
                 dropped = f"{counter.dropped} ({counter.drop_fraction * 100:.1f} %)"
         lines.append(f"  {t.topic:<28} {t.messages:>8} {rate:>8} {dropped:>12}")
     return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class SessionSummary:
+    files: list[SessionFile]
+    text: str
+
+
+def format_session(infos: list[RecordingInfo]) -> SessionSummary:
+    """The session the files make: per sensor its file and frames, the span they share."""
+    files = [session_file(info.summary) for info in infos]
+    lines = [f"session: {len(files)} recordings"]
+    for f, info in zip(files, infos, strict=True):
+        for sensor in f.sensors:
+            counter = info.sensors.get(sensor, FrameCounter())
+            lines.append(
+                f"  {sensor:<12} {f.path}: {counter.frames} frames, {counter.dropped} dropped"
+            )
+        if not f.sensors:
+            lines.append(f"  {'(no frames)':<12} {f.path}")
+    spans = [(f.start_ns, f.end_ns) for f in files if f.start_ns is not None]
+    if spans:
+        start = max(s for s, _ in spans)
+        end = min(e for _, e in spans if e is not None)
+        whole = max(e for _, e in spans if e is not None) - min(s for s, _ in spans)
+        common = max(end - start, 0) if start is not None else 0
+        lines.append(
+            f"  frames span {whole / 1e9:.2f} s, of which every file holds {common / 1e9:.2f} s"
+        )
+    return SessionSummary(files, "\n".join(lines) + "\n")
