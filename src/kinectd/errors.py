@@ -17,7 +17,8 @@ area           error (module)
 config         ``ConfigError`` (config), ``ParamError`` (validation: a parameter's value)
 protocol       ``ProtocolError`` (protocol.codec)
 transport      ``TransportError`` > ``CurveKeyError`` (transport)
-recording      ``RecordingError`` (recording.mcap_file)
+recording      ``RecordingError`` (recording.mcap_file) > ``SessionError``
+               (recording.session)
 driver         ``DriverError`` (drivers.base) > ``UsbKinectError`` (drivers.usb)
 calibration    ``CalibrationError`` (calibration.skeleton) > ``IcpError``
                (calibration.icp), ``ActorCalibrationError`` (offline.actor)
