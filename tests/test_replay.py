@@ -297,3 +297,22 @@ def test_recorded_skeletons_at_rate_2_and_looped(fused: Path, tmp_path: Path) ->
     recorded_span = recorded[-1][0] - recorded[0][0]
     sent_span = first_lap[-1].host_ts_ns - first_lap[0].host_ts_ns
     assert 0.3 < sent_span / recorded_span < 0.9
+
+
+@pytest.mark.realtime
+def test_a_single_pass_through_the_fusion_ends_by_itself(
+    take: dict[str, Path], tmp_path: Path
+) -> None:
+    cfg = _config(tmp_path)
+    log = tmp_path / "replay.log"
+    process = _start([str(take["k0"]), str(take["k1"]), "--config", str(cfg)], log)
+    try:
+        code = process.wait(timeout=DEADLINE_S)
+    finally:
+        _stop(process, log)
+    text = log.read_text()
+    assert code == 0, text
+    assert "capture.k0: finished (exit code 0)" in text
+    assert "capture.k1: finished (exit code 0)" in text
+    assert "fusion: stopped (exit code 0)" in text
+    assert not list(tmp_path.glob(".cfg.replay-*.toml"))  # the pipeline's config is removed

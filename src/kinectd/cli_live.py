@@ -338,14 +338,14 @@ def _replay_frames(args: argparse.Namespace, cfg: Config) -> int:
     from kinectd.services.supervisor import Supervisor
 
     plan = plan_replay(args.recordings)
-    missing = missing_extras(cfg)
-    for problem in missing:
-        log.error("replay: %s", problem)
-    if missing:
-        return 2
     stop = _stop_on_signals()
     with tempfile.TemporaryDirectory(prefix="kinectd-replay-") as folder:
         pipeline = replay_config(cfg, plan, Path(folder), args.rate)
+        missing = missing_extras(pipeline)
+        for problem in missing:
+            log.error("replay: %s", problem)
+        if missing:
+            return 2
         # Beside the given config: its relative paths (keys, an actor profile) still hold.
         config_path = (
             Path(folder) / "pipeline.toml"
