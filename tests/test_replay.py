@@ -20,7 +20,7 @@ from kinectd.cli import main
 from kinectd.client import Subscriber
 from kinectd.clock import ManualClock
 from kinectd.config import Config
-from kinectd.drivers.replay import paced_ns
+from kinectd.drivers.replay import ReplayDriver, ReplayTiming, paced_ns
 from kinectd.offline.fuse import FuseRequest, run_fuse
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.protocol.codec import decode
@@ -177,6 +177,33 @@ def test_a_single_pass_ends_after_every_capture_finished_and_a_grace() -> None:
     assert not end.over([*done, fusion])
     clock.advance(0.6)
     assert end.over([*done, fusion])
+
+
+def test_the_replay_driver_plays_at_the_rate_on_the_session_time_line(
+    take: dict[str, Path],
+) -> None:
+    recorded = [
+        (rec.log_time_ns, frame_from_envelope(decode(rec.parts)).device_ts_us)
+        for rec in read_recording(take["k1"], topics=["frame.k1"])
+    ][:10]
+    origin_ns = recorded[0][0] - 100_000_000  # k0's first frame, say: 0.1 s before k1's
+    clock = ManualClock(start_ns=5 * 10**9)
+    driver = ReplayDriver(
+        take["k1"],
+        "k1",
+        clock=clock,
+        epoch_ns=6 * 10**9,
+        timing=ReplayTiming(rate=2.0, origin_ns=origin_ns),
+    )
+    played: list[tuple[int, int]] = []
+    while len(played) < len(recorded):
+        frame = driver.read(timeout_s=1.0)
+        if frame is not None:
+            played.append((clock.monotonic_ns(), frame.device_ts_us))
+    driver.close()
+    for (at_ns, device_us), (t_ns, recorded_us) in zip(played, recorded, strict=True):
+        assert at_ns == 6 * 10**9 + round((t_ns - origin_ns) / 2)  # half the recorded time
+        assert abs((device_us - played[0][1]) - (recorded_us - recorded[0][1]) / 2) <= 1
 
 
 # ---------------------------------------------------------------- bad input
