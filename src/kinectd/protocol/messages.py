@@ -7,7 +7,9 @@ simulator's ground truth of that capture), ``skeleton.<method>`` (a fused skelet
 
 Clocks: ``device_ts_us`` is the sensor's own (wrapping, uint32) clock; ``host_ts_ns`` the
 capturing host's monotonic clock; ``wall_ts_ns`` its UTC wall clock; ``exposure_ns`` (truth
-only) the simulator's true exposure instant on the host monotonic clock.
+only) the simulator's true exposure instant on the host monotonic clock. ``stages_ns``
+(protocol 1.3): a frame's stage stamps on its capture host's monotonic clock, a skeleton's
+on the fusion host's (:class:`CaptureStages`, :class:`SkeletonStages`).
 
 Shapes: J joints, C sensors, H x W pixels.
 """
@@ -188,6 +190,7 @@ class FrameMessage:
     ``skeleton_source`` (protocol 1.2 on; "driver" when absent) says what made the skeleton:
     ``SKELETON_DRIVER``, ``SKELETON_BLAZEPOSE``, or ``SKELETON_NONE`` when nothing was asked
     for one (the sensor's ``skeleton = "none"``, or a frame the tracker skipped).
+    ``stages`` (protocol 1.3 on; None from older writers): the capture's stage stamps.
     """
 
     sensor: str
@@ -205,6 +208,7 @@ class FrameMessage:
     player_index: npt.NDArray[np.uint8] | None = None
     topology: str = TOPOLOGY_KINECT_V1
     skeleton_source: str = SKELETON_DRIVER
+    stages: CaptureStages | None = None
 
     @property
     def topic(self) -> str:
@@ -242,6 +246,7 @@ def encode_frame(msg: FrameMessage) -> list[bytes]:
         "skeleton_valid": msg.skeleton_valid,
         "skeleton_source": msg.skeleton_source,
         **_calibration_fields(cal),
+        **_capture_stages_fields(msg.stages),
     }
     arrays: dict[str, npt.NDArray[Any]] = {
         "joints_m": np.asarray(msg.joints_m, dtype=np.float32),
@@ -285,6 +290,7 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
         topology=topology,
         # 1.0 and 1.1 writers had only the drivers' skeletons.
         skeleton_source=_get(env, "skeleton_source", str, optional=True) or SKELETON_DRIVER,
+        stages=_capture_stages(env),
     )
 
 
@@ -432,7 +438,8 @@ class SkeletonMessage:
 
     ``seq`` counts the publisher's skeletons; ``host_ts_ns`` is when it was made (fusion host
     monotonic clock); ``fused`` the captures it was made from; ``latency_ns`` the time from
-    the newest fused capture's host stamp to publication.
+    the newest fused capture's host stamp to publication; ``stages`` (protocol 1.3 on; None
+    from older writers and offline files) the stage stamps of the set and of each capture.
     """
 
     method: str
@@ -441,6 +448,7 @@ class SkeletonMessage:
     latency_ns: int
     fused: tuple[FusedFrame, ...]
     skeleton: UnifiedSkeleton
+    stages: SkeletonStages | None = None
 
 
 def encode_skeleton(msg: SkeletonMessage) -> list[bytes]:
@@ -464,6 +472,7 @@ def encode_skeleton(msg: SkeletonMessage) -> list[bytes]:
         "heading_world": [float(x) for x in s.heading_world],
         "terms": {"phi": s.terms.phi, "psi": s.terms.psi, "omega": s.terms.omega, "f": s.terms.f},
         "normal_sources": dict(s.normal_sources),
+        **_skeleton_stages_fields(msg.stages),
     }
     arrays: dict[str, npt.NDArray[Any]] = {
         "positions_m": np.asarray(s.positions_m, dtype=np.float32),
@@ -540,13 +549,141 @@ def _skeleton(env: Envelope) -> UnifiedSkeleton:
 
 def skeleton_from_envelope(env: Envelope) -> SkeletonMessage:
     method = _expect_topic(env, SKELETON_PREFIX)
+    fused = _fused(env)
     return SkeletonMessage(
         method=method,
         seq=_get(env, "seq", int),
         host_ts_ns=_get(env, "host_ts_ns", int),
         latency_ns=_get(env, "latency_ns", int),
-        fused=_fused(env),
+        fused=fused,
         skeleton=_skeleton(env),
+        stages=_skeleton_stages(env, len(fused)),
+    )
+
+
+# ---------------------------------------------------------------- stage stamps (protocol 1.3)
+
+STAGES_KEY = "stages_ns"
+
+
+@dataclass(frozen=True)
+class CaptureStages:
+    """A frame's stage stamps on its capture host's monotonic clock (header ``stages_ns``).
+
+    ``exposure_ns``: the exposure as the capture process knows it, its ``host_ts_ns`` (taken
+    when the driver hands the frame over); ``published_ns``: taken as the message is built,
+    after registration, the tracker and anything else the capture does with the frame, just
+    before it is encoded and sent.
+    """
+
+    exposure_ns: int
+    published_ns: int
+
+
+@dataclass(frozen=True)
+class FusedFrameStages:
+    """One fused capture's stamps, moved onto the fusion host's monotonic clock.
+
+    ``capture_published_ns`` None: the frame carried no stage stamps (a protocol 1.2 capture);
+    ``received_ns`` None: the worker no longer knew when it came (it waited past its records).
+    """
+
+    exposure_ns: int
+    capture_published_ns: int | None
+    received_ns: int | None
+
+
+@dataclass(frozen=True)
+class SkeletonStages:
+    """A fused skeleton's stage stamps, on the fusion host's monotonic clock: each fused
+    capture's (``frames``, in the order of ``SkeletonMessage.fused``), when the fusion of the
+    set started and ended, and when the skeleton was built for sending (just before it is
+    encoded and handed to ZeroMQ)."""
+
+    frames: tuple[FusedFrameStages, ...]
+    fuse_start_ns: int
+    fused_ns: int
+    published_ns: int
+
+
+def _capture_stages_fields(stages: CaptureStages | None) -> dict[str, Any]:
+    if stages is None:
+        return {}
+    return {STAGES_KEY: {"exposure": stages.exposure_ns, "published": stages.published_ns}}
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _stages_map(env: Envelope, keys: tuple[str, ...]) -> dict[str, Any] | None:
+    """The header's ``stages_ns`` map (None when absent: an older writer), holding ``keys``."""
+    value: dict[str, Any] | None = _get(env, STAGES_KEY, dict, optional=True)
+    if value is None:
+        return None
+    missing = [k for k in keys if k not in value]
+    if missing:
+        raise ProtocolError(f"{env.topic}: header {STAGES_KEY!r} lacks {', '.join(missing)}")
+    return value
+
+
+def _capture_stages(env: Envelope) -> CaptureStages | None:
+    value = _stages_map(env, ("exposure", "published"))
+    if value is None:
+        return None
+    if not (_is_int(value["exposure"]) and _is_int(value["published"])):
+        raise ProtocolError(
+            f"{env.topic}: header {STAGES_KEY!r} must map exposure and published to integer ns"
+        )
+    return CaptureStages(value["exposure"], value["published"])
+
+
+def _skeleton_stages_fields(stages: SkeletonStages | None) -> dict[str, Any]:
+    if stages is None:
+        return {}
+    return {
+        STAGES_KEY: {
+            "frames": [
+                [f.exposure_ns, f.capture_published_ns, f.received_ns] for f in stages.frames
+            ],
+            "fuse_start": stages.fuse_start_ns,
+            "fused": stages.fused_ns,
+            "published": stages.published_ns,
+        }
+    }
+
+
+def _skeleton_stages(env: Envelope, fused_count: int) -> SkeletonStages | None:
+    value = _stages_map(env, ("frames", "fuse_start", "fused", "published"))
+    if value is None:
+        return None
+    frames = value["frames"]
+    ok = (
+        isinstance(frames, list)
+        and len(frames) == fused_count
+        and all(_is_frame_stamps(item) for item in frames)
+        and all(_is_int(value[k]) for k in ("fuse_start", "fused", "published"))
+    )
+    if not ok:
+        raise ProtocolError(
+            f"{env.topic}: header {STAGES_KEY!r} must hold 'frames' (one [exposure, "
+            "capture_published or nil, received or nil] per 'fused' entry) and integer "
+            "fuse_start, fused, published"
+        )
+    return SkeletonStages(
+        frames=tuple(FusedFrameStages(*item) for item in frames),
+        fuse_start_ns=value["fuse_start"],
+        fused_ns=value["fused"],
+        published_ns=value["published"],
+    )
+
+
+def _is_frame_stamps(item: object) -> bool:
+    return (
+        isinstance(item, list)
+        and len(item) == 3
+        and _is_int(item[0])
+        and all(x is None or _is_int(x) for x in item[1:])
     )
 
 

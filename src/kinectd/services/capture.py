@@ -39,6 +39,7 @@ from kinectd.protocol.messages import (
     SKELETON_DRIVER,
     SKELETON_NONE,
     CalibrationMessage,
+    CaptureStages,
     FrameMessage,
     encode_calibration,
     encode_frame,
@@ -374,6 +375,8 @@ class CaptureService:
             rgb=frame.rgb,
             player_index=frame.player_index,
             skeleton_source=skeleton.source,
+            # Published: the last stamp before the message is encoded and sent.
+            stages=CaptureStages(host_ns, self._clock.monotonic_ns()),
         )
         self._publisher.send(encode_frame(message))
         self._seq += 1

@@ -36,6 +36,7 @@ from kinectd.protocol.messages import (
     FrameMessage,
     FusedFrame,
     SkeletonMessage,
+    SkeletonStages,
     encode_skeleton,
     frame_from_envelope,
 )
@@ -48,6 +49,7 @@ from kinectd.services.health import (
     HealthReport,
     percentiles_ms,
 )
+from kinectd.services.stages import Receipts, StageWindow
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams, skip_backlog
@@ -165,6 +167,9 @@ class FusionService:
             name: ArrivalOffsetTracker(drift_limit_ns=tolerance_ns) for name in sensors
         }
         self._fuse_cost = LatencyWindow()  # how long Fuser.step took
+        # Each frame's receipt until it is fused, and the skeletons' stage breakdowns.
+        self._receipts = Receipts(len(sensors))
+        self._stages = StageWindow(round(params.health.window_s * 1e9))
         self.bad_messages: Counter[str] = Counter()
         # Everything the inbox delivered, good or bad: what the captures cost the link.
         self.inbox_messages = 0
@@ -248,6 +253,7 @@ class FusionService:
             log.warning(SECOND_PUBLISHER_WARNING, frame.sensor)
         self._sensors[frame.sensor].add(frame, now_ns)
         stamp_ns = self._stamp_ns(frame, now_ns)
+        self._receipts.add(frame, now_ns, self._capture_offset_ns(frame, stamp_ns, now_ns))
         self._ready += self._matcher.push(frame.sensor, stamp_ns, frame, self._sync_now_ns(now_ns))
         self._log_reanchor(frame.sensor)
 
@@ -292,6 +298,12 @@ class FusionService:
             return min(stamp_ns + tracker.offset_ns, received_ns)
         return stamp_ns
 
+    def _capture_offset_ns(self, frame: FrameMessage, stamp_ns: int, now_ns: int) -> int:
+        """What moves the frame's capture-host monotonic stamps onto this host's monotonic
+        clock: its stamp on the sync clock, less its host stamp, less the sync clock's lead
+        on this monotonic clock (0 but with ``wall``)."""
+        return (stamp_ns - frame.host_ts_ns) - (self._sync_now_ns(now_ns) - now_ns)
+
     def _sync_now_ns(self, now_ns: int) -> int:
         """Now on the sync clock (the matcher's deadlines run on it)."""
         if self.params.sync_clock is SyncClock.WALL:
@@ -332,12 +344,21 @@ class FusionService:
         fused = tuple(
             FusedFrame(f.sensor, f.seq, f.host_ts_ns, f.frame_index, f.device_ts_us) for f in frames
         )
-        message = SkeletonMessage("unified", self._seq, now_ns, latency_ns, fused, skeleton)
+        stages = self._skeleton_stages(frames, started_ns, now_ns)
+        message = SkeletonMessage("unified", self._seq, now_ns, latency_ns, fused, skeleton, stages)
         self._outbox.send(encode_skeleton(message))
         self._seq += 1
         self.sets_fused += 1
         self._count_skeleton(skeleton)
         self._health.skeleton(now_ns, latency_ns, skeleton)
+        self._stages.add(now_ns, stages)
+
+    def _skeleton_stages(
+        self, frames: list[FrameMessage], fuse_start_ns: int, fused_ns: int
+    ) -> SkeletonStages:
+        captures = tuple(self._receipts.take(f) for f in frames)
+        # Published: the last stamp before the message is encoded and sent.
+        return SkeletonStages(captures, fuse_start_ns, fused_ns, self._clock.monotonic_ns())
 
     def _count_skeleton(self, skeleton: UnifiedSkeleton) -> None:
         """What kind of skeletons went out (status.fusion ``skeletons``)."""
@@ -380,6 +401,8 @@ class FusionService:
             # Over the health window (the newest fused frame's stamp to publication).
             "latency_ms": dict(health.latency_ms),
             "fuse_ms": self._fuse_cost.percentiles_ms(),
+            # Over the health window: where the latency goes (kinectd.services.stages).
+            "stages_ms": self._stages.report(now_ns),
             "sync": {
                 "clock": self.params.sync_clock.value,
                 "frames_matched": m.frames_matched,
