@@ -21,6 +21,7 @@ def fusion_summary(status: Mapping[str, Any]) -> str:
     lines.append(_sets(status, health))
     lines.append(_skeletons(status, health))
     lines.append(_latency(status, health))
+    lines += _stages(status.get("stages_ms", {}))
     sync: Mapping[str, Any] = status.get("sync", {})
     if sync:
         counters = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in sync.items() if k != "clock")
@@ -99,6 +100,34 @@ def _latency(status: Mapping[str, Any], health: Mapping[str, Any]) -> str:
     if fuse.get("p50") is not None:
         text += f"; fusing p50 {_ms(fuse['p50'])}"
     return text
+
+
+_STAGE_NAMES = {
+    "capture": "capture",
+    "transport": "transport",
+    "matcher_wait": "matcher wait",
+    "fuse": "fuse",
+    "publish": "publish",
+}
+
+
+def _stages(stages: Mapping[str, Any]) -> list[str]:
+    """Two lines: each stage's p50, then the means, which add up to the end-to-end mean."""
+    if not stages.get("skeletons"):
+        return []
+    known = [k for k in _STAGE_NAMES if k in stages]
+    p50s = ", ".join(f"{_STAGE_NAMES[k]} {_num(stages[k].get('p50'))}" for k in known)
+    means = " + ".join(_num(stages[k].get("mean")) for k in known)
+    total: Mapping[str, float | None] = stages.get("end_to_end", {})
+    return [
+        f"stages p50:    {p50s} ms",
+        f"stages mean:   {means} = {_num(total.get('mean'))} ms end to end "
+        f"(p99 {_ms(total.get('p99'))}; {stages['skeletons']} skeletons)",
+    ]
+
+
+def _num(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
 
 
 def _bad_messages(bad: Mapping[str, int]) -> str:
