@@ -10,7 +10,10 @@ here. After a warm-up it measures, over ``--seconds``:
 - latency: this subscriber's receive time minus the host stamp of the newest capture the
   skeleton fused (same host, same monotonic clock): capture -> sync -> fusion -> subscriber;
 - skeletons per second, and the share of sets holding every sensor (from ``status``);
-- the bytes per second into the fusion worker's inbox (``status`` ``inbox.bytes``).
+- the bytes per second into the fusion worker's inbox (``status`` ``inbox.bytes``);
+- the medians of each skeleton's stages (its stage stamps, ``kinectd.services.stages``:
+  capture, transport, matcher wait, fuse, publish, their sum end to end) and of the hop from
+  its publication to this subscriber (delivery).
 
 Usage: python bench/pipeline.py [--sensors 4 8] [--seconds 20] [--take-seconds 6] [--json OUT]
 Prints medians / percentiles with the machine's core count.
@@ -37,7 +40,9 @@ from kinectd.config import Config, ring_sensors
 from kinectd.config_dump import dump_config
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.recording.mcap_file import Compression
+from kinectd.services.health import percentiles_ms
 from kinectd.services.run import replaying
+from kinectd.services.stages import END_TO_END, STAGES, stage_durations_ns, summary_ms
 from kinectd.sim.rig import sensor_names
 from kinectd.transport import Transport
 
@@ -62,7 +67,13 @@ def _cpu_s(pids: list[int]) -> float:
     return total / os.sysconf("SC_CLK_TCK")
 
 
-def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, float]:
+def _stage_medians_ms(rows: list[dict[str, int]], delivery_ns: list[int]) -> dict[str, Any]:
+    """The median of each stage, of their sum (end to end) and of the delivery, in ms."""
+    medians = {name: v["p50"] for name, v in summary_ms(rows).items()}
+    return {**medians, "delivery": percentiles_ms(delivery_ns)["p50"], "skeletons": len(rows)}
+
+
+def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, Any]:
     take = folder / f"take{n}.mcap"
     names = sensor_names(n)
     request = SimulateRequest(
@@ -96,12 +107,19 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         cpu0, t0 = _cpu_s(pids), time.monotonic()
         latencies_ms: list[float] = []
         complete_ms: list[float] = []  # sets that every sensor completed
+        stage_rows: list[dict[str, int]] = []  # each stamped skeleton's stages
+        delivery_ns: list[int] = []  # its publication -> its receipt here
         end = t0 + seconds
         while time.monotonic() < end:
             m = sub.receive(timeout_s=0.1)
             if m is not None:
+                received_ns = time.monotonic_ns()
                 newest_ns = max(f.host_ts_ns for f in m.fused)
-                latencies_ms.append((time.monotonic_ns() - newest_ns) / 1e6)
+                latencies_ms.append((received_ns - newest_ns) / 1e6)
+                durations = None if m.stages is None else stage_durations_ns(m.stages)
+                if m.stages is not None and durations is not None:
+                    stage_rows.append(durations)
+                    delivery_ns.append(received_ns - m.stages.published_ns)
                 if len(m.fused) == n:
                     complete_ms.append(latencies_ms[-1])
         elapsed = time.monotonic() - t0
@@ -127,6 +145,7 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         "arrival_ms": float(np.median([v["clock_offset_ms"] for v in s["sensors"].values()])),
         "complete_latency_p50_ms": float(np.percentile(lat_complete, 50)),
         "complete_latency_p99_ms": float(np.percentile(lat_complete, 99)),
+        "stages_ms": _stage_medians_ms(stage_rows, delivery_ns),
     }
 
 
@@ -154,6 +173,7 @@ def main() -> int:
                 f"complete sets {100 * r['complete_share']:.0f} %, "
                 f"into the fusion worker {r['fusion_in_bytes_per_s'] / 1e6:.1f} MB/s"
             )
+            print(_stages_line(r["stages_ms"]))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(json_report(rigs), indent=2) + "\n")
@@ -161,12 +181,30 @@ def main() -> int:
     return 0
 
 
-def json_report(rigs: list[dict[str, float]]) -> dict[str, Any]:
+def _stages_line(medians: dict[str, Any]) -> str:
+    """The stage medians of one rig (medians do not add up: their sum is not end to end)."""
+    if not medians["skeletons"]:
+        return "  stages: no skeleton carried stage stamps"
+
+    def ms(name: str) -> str:
+        value = medians[name]
+        return "-" if value is None else f"{value:.2f}"
+
+    parts = ", ".join(f"{name.replace('_', ' ')} {ms(name)}" for name in STAGES)
+    return (
+        f"  stage medians (ms, {medians['skeletons']} skeletons): {parts}; end to end "
+        f"{ms(END_TO_END)}; then delivery to this subscriber {ms('delivery')}"
+    )
+
+
+def json_report(rigs: list[dict[str, Any]]) -> dict[str, Any]:
     """``--json``: ``{"cores": N, "rigs": [...]}``, one object per rig with ``sensors``,
     ``cpu_cores`` (all the pipeline's processes), ``skeletons_per_s``, ``latency_p50_ms``,
     ``latency_p99_ms`` (capture stamp to this subscriber), ``complete_sets`` (the share of
     fused sets holding every sensor, 0..1) and ``fusion_in_bytes_per_s`` (what the fusion
-    worker's inbox received). Scripts outside the project read these keys: keep them."""
+    worker's inbox received). Scripts outside the project read these keys: keep them.
+    ``stages_ms``: the median of each stage, ``end_to_end`` and ``delivery`` in ms, and how
+    many ``skeletons`` had stage stamps."""
     return {
         "cores": os.cpu_count(),
         "rigs": [
@@ -178,6 +216,7 @@ def json_report(rigs: list[dict[str, float]]) -> dict[str, Any]:
                 "latency_p99_ms": round(r["latency_p99_ms"], 2),
                 "complete_sets": round(r["complete_share"], 4),
                 "fusion_in_bytes_per_s": round(r["fusion_in_bytes_per_s"]),
+                "stages_ms": r["stages_ms"],
             }
             for r in rigs
         ],
