@@ -341,8 +341,11 @@ def test_capture_to_skeleton_stamps_are_ordered_and_the_stages_add_up(
         durations = stage_durations_ns(stages)
         assert durations is not None
         assert sum(durations[s] for s in STAGES) == durations[END_TO_END]
-        # latency_ns ends when the set was fused, end_to_end when the skeleton went out.
-        assert durations[END_TO_END] - durations["publish"] == m.latency_ns
+        # latency_ns ends when the set was fused, end_to_end when the skeleton went out
+        # (both from the capture stamps, unless the matcher moved them: a process starved
+        # for 150 ms looks like a clock step to it).
+        if status["sync"]["reanchored"] == 0:
+            assert durations[END_TO_END] - durations["publish"] == m.latency_ns
     breakdown = status["stages_ms"]
     assert 1 <= breakdown["skeletons"] <= len(received)
     means = [breakdown[s]["mean"] for s in STAGES]
