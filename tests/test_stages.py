@@ -12,10 +12,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusion_rig import SENSORS, geometric_params, make_rig, rig_matcher, simulated_sets
+from fusion_rig import (
+    SENSORS,
+    START_NS,
+    Rig,
+    geometric_params,
+    make_rig,
+    rig_matcher,
+    set_time_ns,
+    simulated_sets,
+)
 from handshake import DEADLINE_S, wait_subscribed, wait_until
 from kinectd.client import Subscriber
-from kinectd.clock import SystemClock
+from kinectd.clock import ManualClock, SystemClock
+from kinectd.config import SyncClock
 from kinectd.drivers.base import Capabilities, DriverFrame
 from kinectd.fusion.fuser import Fuser
 from kinectd.protocol.codec import ProtocolError, decode, encode
@@ -392,3 +402,51 @@ def test_a_bad_stages_block_on_the_bus_is_dropped_and_counted(
     reason = "header 'stages_ns' must map exposure and published to integer ns"
     rig.serve_until(lambda: rig.service.bad_messages[reason] == 1)
     assert dict(rig.service.bad_messages) == {reason: 1}
+
+
+def test_with_the_wall_sync_clock_capture_stamps_move_onto_the_fusion_monotonic_clock(
+    frame_sets: list[list[FrameMessage]], transport: Transport, tmp_path: Path
+) -> None:
+    """Another host's capture: its monotonic clock 5 s behind the fusion host's, the wall
+    clocks in step (NTP). Its stamps land on the fusion host's monotonic clock exactly."""
+    clock = ManualClock(start_ns=START_NS)
+    publisher = transport.xpublisher(f"ipc://{tmp_path}/frames", hwm=DEFAULT_HWM)
+    service = FusionService(
+        Fuser(geometric_params()),
+        FusionServiceParams(matcher=rig_matcher(), sync_clock=SyncClock.WALL),
+        transport.subscriber([f"ipc://{tmp_path}/frames"], topics=["frame."]),
+        transport.xpublisher(f"ipc://{tmp_path}/skeletons", hwm=1000),
+        clock,
+    )
+    rig = Rig(
+        service, clock, [publisher], Subscriber(f"ipc://{tmp_path}/skeletons", transport=transport)
+    )
+    rig.settle()
+    behind_ns = 5_000 * MS
+    for k in range(2):
+        parts = []
+        for i, f in enumerate(frame_sets[k]):
+            exposed_ns = set_time_ns(k) + i * MS  # on the fusion host's monotonic clock
+            host_ns = exposed_ns - behind_ns
+            stamped = dataclasses.replace(
+                f,
+                host_ts_ns=host_ns,
+                wall_ts_ns=clock.wall_ns() - clock.monotonic_ns() + exposed_ns,
+                stages=CaptureStages(host_ns, host_ns + MS // 2),
+            )
+            parts.append(encode_frame(stamped))
+        rig.send_set(parts, k)  # received at set_time_ns(k) + 5 ms
+    received = rig.received()
+    assert len(received) == 2
+    for k, m in enumerate(received):
+        assert m.stages is not None
+        assert m.stages.frames == tuple(
+            FusedFrameStages(
+                set_time_ns(k) + i * MS, set_time_ns(k) + i * MS + MS // 2, set_time_ns(k) + 5 * MS
+            )
+            for i in range(4)
+        )
+        durations = stage_durations_ns(m.stages)
+        assert durations is not None
+        assert durations["capture"] == MS // 2
+        assert durations["transport"] == 5 * MS - 3 * MS - MS // 2  # newest: k3, at +3 ms
