@@ -67,6 +67,10 @@ def _cpu_s(pids: list[int]) -> float:
     return total / os.sysconf("SC_CLK_TCK")
 
 
+def _percentile(values: np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q)) if values.size else float("nan")
+
+
 def _stage_medians_ms(rows: list[dict[str, int]], delivery_ns: list[int]) -> dict[str, Any]:
     """The median of each stage, of their sum (end to end) and of the delivery, in ms."""
     medians = {name: v["p50"] for name, v in summary_ms(rows).items()}
@@ -103,7 +107,10 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, A
             sub.receive(timeout_s=0.1)
         pids = _tree(run.pid)
         control = Controller(cfg.service.control_endpoint, transport=transport)
-        inbox0 = control.command("status")["status"]["inbox"]["bytes"]
+        # A loaded machine can take longer than the warm-up to start the fusion worker.
+        inbox0 = control.command("status", timeout_s=60.0)["status"]["inbox"]["bytes"]
+        while sub.receive(timeout_s=0.0) is not None:
+            pass  # what queued meanwhile is not this window's
         cpu0, t0 = _cpu_s(pids), time.monotonic()
         latencies_ms: list[float] = []
         complete_ms: list[float] = []  # sets that every sensor completed
@@ -143,8 +150,9 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, A
         "published_p50_ms": s["latency_ms"]["p50"],
         "fuse_p50_ms": s["fuse_ms"]["p50"],
         "arrival_ms": float(np.median([v["clock_offset_ms"] for v in s["sensors"].values()])),
-        "complete_latency_p50_ms": float(np.percentile(lat_complete, 50)),
-        "complete_latency_p99_ms": float(np.percentile(lat_complete, 99)),
+        # NaN when no set in the window was complete (an overloaded machine).
+        "complete_latency_p50_ms": _percentile(lat_complete, 50),
+        "complete_latency_p99_ms": _percentile(lat_complete, 99),
         "stages_ms": _stage_medians_ms(stage_rows, delivery_ns),
     }
 
