@@ -24,7 +24,13 @@ from kinectd.drivers.replay import ReplayDriver, ReplayTiming, paced_ns
 from kinectd.offline.fuse import FuseRequest, run_fuse
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.protocol.codec import decode
-from kinectd.protocol.messages import SkeletonMessage, frame_from_envelope, skeleton_from_envelope
+from kinectd.protocol.messages import (
+    FusedFrameStages,
+    SkeletonMessage,
+    SkeletonStages,
+    frame_from_envelope,
+    skeleton_from_envelope,
+)
 from kinectd.recording.mcap_file import (
     Compression,
     RecordingWriter,
@@ -159,6 +165,25 @@ def test_restamping_moves_the_host_stamps_together_and_keeps_the_latency(fused: 
     shifts = {o.host_ts_ns - r.host_ts_ns for o, r in zip(out.fused, recorded.fused, strict=True)}
     assert shifts == {5_000_000_000 - recorded.host_ts_ns}
     assert out.skeleton is recorded.skeleton
+    assert out.stages is None  # an offline file's skeletons carry none
+
+
+def test_restamping_moves_the_stage_stamps_with_the_skeleton(fused: Path) -> None:
+    _, first = _recorded(fused)[0]
+    t0 = first.host_ts_ns
+    stages = SkeletonStages(
+        frames=tuple(FusedFrameStages(t0 - 30, t0 - 20, None) for _ in first.fused),
+        fuse_start_ns=t0 - 10,
+        fused_ns=t0,
+        published_ns=t0 + 5,
+    )
+    out = restamped(replace(first, stages=stages), t0 + 1_000, 7)
+    assert out.stages is not None
+    assert out.stages.fused_ns == out.host_ts_ns
+    assert (out.stages.fuse_start_ns, out.stages.published_ns) == (t0 + 990, t0 + 1_005)
+    assert {(f.exposure_ns, f.capture_published_ns, f.received_ns) for f in out.stages.frames} == {
+        (t0 + 970, t0 + 980, None)
+    }
 
 
 def test_a_single_pass_ends_after_every_capture_finished_and_a_grace() -> None:

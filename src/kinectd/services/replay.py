@@ -41,7 +41,9 @@ from kinectd.fusion.types import SensorCalibration
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import (
     UNIFIED_TOPIC,
+    FusedFrameStages,
     SkeletonMessage,
+    SkeletonStages,
     encode_skeleton,
     frame_from_envelope,
     frame_topic,
@@ -195,7 +197,28 @@ def restamped(message: SkeletonMessage, sent_ns: int, seq: int) -> SkeletonMessa
     moved together, ``latency_ns`` as recorded (module docstring)."""
     shift_ns = sent_ns - message.host_ts_ns
     fused = tuple(replace(f, host_ts_ns=f.host_ts_ns + shift_ns) for f in message.fused)
-    return replace(message, seq=seq, host_ts_ns=sent_ns, fused=fused)
+    stages = None if message.stages is None else _shifted_stages(message.stages, shift_ns)
+    return replace(message, seq=seq, host_ts_ns=sent_ns, fused=fused, stages=stages)
+
+
+def _shifted_stages(stages: SkeletonStages, shift_ns: int) -> SkeletonStages:
+    """The stage stamps moved with the skeleton: the recorded breakdown stays as it was."""
+
+    def moved(t_ns: int | None) -> int | None:
+        return None if t_ns is None else t_ns + shift_ns
+
+    frames = tuple(
+        FusedFrameStages(
+            f.exposure_ns + shift_ns, moved(f.capture_published_ns), moved(f.received_ns)
+        )
+        for f in stages.frames
+    )
+    return SkeletonStages(
+        frames,
+        stages.fuse_start_ns + shift_ns,
+        stages.fused_ns + shift_ns,
+        stages.published_ns + shift_ns,
+    )
 
 
 @dataclass
