@@ -311,11 +311,25 @@ class SensorDriver(Enum):
 
 _ENDPOINT_RE: Final = re.compile(r"(tcp|ipc|inproc)://\S+")
 CAPTURE_BASE_PORT: Final = 5560
+# The fusion worker's default ports (5570, 5571) follow the first ten sensors' ports; the
+# eleventh sensor on continues after them, so that a 16-sensor rig needs no endpoints.
+_PORTS_BEFORE_SERVICE: Final = 10
+_PORT_AFTER_SERVICE: Final = 5572
+
+
+def default_capture_port(index: int) -> int:
+    """The port of sensor ``index``'s default endpoint: 5560 + index for k0..k9, then 5572 +
+    (index - 10), past the fusion worker's default 5570 and 5571."""
+    if index < 0:
+        raise ValueError(f"index: expected >= 0, got {index!r}")
+    if index < _PORTS_BEFORE_SERVICE:
+        return CAPTURE_BASE_PORT + index
+    return _PORT_AFTER_SERVICE + index - _PORTS_BEFORE_SERVICE
 
 
 def capture_endpoint(sensors: typing.Sequence[SensorConfig], index: int) -> str:
     """Where the capture process of ``sensors[index]`` publishes."""
-    return sensors[index].endpoint or f"tcp://127.0.0.1:{CAPTURE_BASE_PORT + index}"
+    return sensors[index].endpoint or f"tcp://127.0.0.1:{default_capture_port(index)}"
 
 
 class Registration(Enum):
@@ -359,7 +373,8 @@ class SensorConfig:
     # openni2 only: folder of a NiTE2 installation for skeletons; "" = depth and RGB only.
     nite_dir: str = ""
     registration: Registration = Registration.NONE
-    # ZeroMQ endpoint its capture process binds; "" = tcp://127.0.0.1:(5560 + its index).
+    # ZeroMQ endpoint its capture process binds; "" = tcp://127.0.0.1:(5560 + its index),
+    # from the eleventh sensor on 5572 + (index - 10) (default_capture_port).
     endpoint: str = ""
     # replay only: the recording it plays (relative to the config file); "" = the one given
     # on the command line (--recording).

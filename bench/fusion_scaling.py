@@ -1,0 +1,163 @@
+"""The fusion step's cost against the number of sensors: C Kinect v1 sensors on a ring.
+
+For each rig size C (default 1, 2, 4, 8, 12, 16) simulates frame sets of a ring of C sensors
+(``kinectd.sim.rig.ring_rig``, radius 2.5 m) over several motions and seeds, and times
+``Fuser.step`` (default parameters, solve mode; facing from geometry: face detection runs on
+its own period and is not part of this curve) on one core for two kinds of frame set:
+
+- ``skeleton``: skeletons only, no depth or RGB: what the fusion receives once the capture
+  processes compute the depth features themselves (normals then come from skeleton
+  geometry, occlusion is not tested);
+- ``depth``: skeletons with 640x480 depth (the current path: normals from the merged cloud,
+  occlusion against each sensor's own depth).
+
+Each frame set is stepped by both fusers in turn (a slower moment of this shared machine
+falls on both alike). Reported per C and kind: the median, 95th percentile and worst step
+in ms over every frame set of every motion and seed, and the median per sensor.
+
+Usage: python bench/fusion_scaling.py [--sensors 1 2 4 8 12 16] [--frames 60]
+       [--seeds 1 2] [--motions walk_circle turn_in_place] [--json OUT]
+       [--profile C]   (cProfile of the C-sensor steps, both kinds: the top functions)
+"""
+
+from __future__ import annotations
+
+import os
+
+# One core, one thread: set before numpy loads its thread pools.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import cProfile  # noqa: E402
+import dataclasses  # noqa: E402
+import io  # noqa: E402
+import json  # noqa: E402
+import pstats  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from kinectd.fusion.fuser import Fuser  # noqa: E402
+from kinectd.fusion.params import FacingDetector, FusionParams  # noqa: E402
+from kinectd.fusion.types import SensorFrame  # noqa: E402
+from kinectd.sim.rig import ring_rig  # noqa: E402
+from kinectd.sim.scene import simulate_sequence  # noqa: E402
+
+KINDS = ("skeleton", "depth")
+Take = list[list[SensorFrame]]  # frame sets of one motion and seed
+
+
+def geometric_params() -> FusionParams:
+    """The defaults with facing from geometry (no face detector)."""
+    base = FusionParams()
+    return dataclasses.replace(
+        base, facing=dataclasses.replace(base.facing, detector=FacingDetector.GEOMETRIC)
+    )
+
+
+def simulate_take(sensors: int, motion: str, seed: int, frames: int) -> Take:
+    """``frames`` frame sets of a ring of ``sensors`` (depth, no RGB)."""
+    rng = np.random.default_rng(seed)
+    sets = simulate_sequence(motion, frames / 30.0, ring_rig(sensors), rng, with_rgb=False)
+    return [list(f) for _, f in sets][:frames]
+
+
+def skeleton_only(take: Take) -> Take:
+    """The same frame sets without depth: what a capture with edge features sends."""
+    return [[dataclasses.replace(f, depth_mm=None, rgb=None) for f in fs] for fs in take]
+
+
+def time_steps(takes: list[Take], params: FusionParams) -> dict[str, np.ndarray]:
+    """Step times (ms) of each kind over every take: a fresh fuser per take and kind."""
+    out: dict[str, list[float]] = {k: [] for k in KINDS}
+    for take in takes:
+        per_kind = {"skeleton": skeleton_only(take), "depth": take}
+        fusers = {k: Fuser(params) for k in KINDS}
+        for i in range(len(take)):
+            for kind in KINDS:
+                t0 = time.perf_counter()
+                fusers[kind].step(per_kind[kind][i])
+                out[kind].append(time.perf_counter() - t0)
+    return {k: np.array(v) * 1e3 for k, v in out.items()}
+
+
+def summary(sensors: int, ms: np.ndarray) -> dict[str, float]:
+    median = float(np.median(ms))
+    return {
+        "sensors": sensors,
+        "steps": len(ms),
+        "median_ms": median,
+        "p95_ms": float(np.percentile(ms, 95)),
+        "worst_ms": float(np.max(ms)),
+        "per_sensor_ms": median / sensors,
+    }
+
+
+def profile(takes: list[Take], params: FusionParams, top: int = 25) -> str:
+    """cProfile of stepping every take (both kinds), sorted by own time."""
+    prof = cProfile.Profile()
+    prof.enable()
+    time_steps(takes, params)
+    prof.disable()
+    buf = io.StringIO()
+    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(top)
+    return buf.getvalue()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--sensors", type=int, nargs="+", default=[1, 2, 4, 8, 12, 16])
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--motions", nargs="+", default=["walk_circle", "turn_in_place"])
+    ap.add_argument("--json", type=Path, metavar="OUT")
+    ap.add_argument("--profile", type=int, metavar="C", help="profile the C-sensor steps")
+    args = ap.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    params = geometric_params()
+    load = os.getloadavg()[0]
+    print(
+        f"Fuser.step, 1 of {os.cpu_count()} cores (load {load:.2f}); {args.frames} frame "
+        f"sets x motions {args.motions} x seeds {args.seeds} per rig"
+    )
+    if args.profile is not None:
+        takes = [
+            simulate_take(args.profile, m, s, args.frames) for m in args.motions for s in args.seeds
+        ]
+        print(profile(takes, params))
+        return 0
+    rows: dict[str, list[dict[str, float]]] = {k: [] for k in KINDS}
+    print(f"{'kind':<9} {'C':>3} {'median ms':>10} {'p95 ms':>8} {'worst ms':>9} {'ms/sensor':>10}")
+    for c in args.sensors:
+        takes = [simulate_take(c, m, s, args.frames) for m in args.motions for s in args.seeds]
+        for kind, ms in time_steps(takes, params).items():
+            r = summary(c, ms)
+            rows[kind].append(r)
+            print(
+                f"{kind:<9} {c:>3} {r['median_ms']:>10.2f} {r['p95_ms']:>8.2f} "
+                f"{r['worst_ms']:>9.2f} {r['per_sensor_ms']:>10.3f}",
+                flush=True,
+            )
+    if args.json is not None:
+        report = {
+            "cores": os.cpu_count(),
+            "cores_used": 1,
+            "load_1min": load,
+            "frames": args.frames,
+            "motions": args.motions,
+            "seeds": args.seeds,
+            "kinds": rows,
+        }
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
