@@ -474,9 +474,8 @@ class Fuser:
         if self.params.normals.cloud is NormalCloud.MERGED:
             return None
         with_depth = [i for i, f in enumerate(prep.frames) if f.depth_mm is not None]
-        return np.array(
-            [with_depth.index(i) if i in with_depth else -1 for i in cand], dtype=np.intp
-        )
+        view_of = {i: n for n, i in enumerate(with_depth)}  # a dict: O(F), not O(F x C)
+        return np.array([view_of.get(int(i), -1) for i in cand], dtype=np.intp)
 
     def _occlusion(self, prep: _Prepared, cand: npt.NDArray[np.intp]) -> FloatArray:
         """O (F, J): each candidate tested against its own sensor's depth image."""

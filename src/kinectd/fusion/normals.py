@@ -83,23 +83,25 @@ def depth_normals(
     if not views:
         nan = np.full((n, 3), np.nan)
         return nan, nan.copy(), np.zeros(n, dtype=bool)
-    all_pts, all_valid = _gather(views, positions_m, window_px)
-    per_view = all_pts.shape[1] // len(views)
-    if own_view is not None:
-        view_of = np.arange(all_pts.shape[1]) // per_view
-        all_valid = all_valid & (view_of[None, :] == own_view[:, None])
-    k = min(neighbours, all_pts.shape[1])
+    # k as if every view had been gathered (what the merged cloud offers), for both clouds.
+    k = min(neighbours, len(views) * window_px * window_px)
+    observers = np.stack([v.world_from_sensor[:3, 3] for v in views])
+    if own_view is None:
+        all_pts, all_valid = _gather(views, positions_m, window_px)
+        # Axis 1 of the gathered points is view-major, the same number of pixels per view.
+        view_of = np.arange(all_pts.shape[1]) // (all_pts.shape[1] // len(views))
+    else:
+        all_pts, all_valid, view_of = _gather_own(views, positions_m, window_px, own_view, k)
     idx, near_ok = nearest_indices(
         all_pts, all_valid, np.nan_to_num(positions_m), k, max_distance_m
     )
-    near = all_pts[np.arange(n)[:, None], idx]
+    rows = np.arange(n)[:, None]
+    near = all_pts[rows, idx]
     normals, centroids, ok = fit_plane_normals(
         near, near_ok, min_points=max(3, k // 2), max_surface_variation=max_surface_variation
     )
     ok &= np.isfinite(positions_m).all(axis=1)
-    # Axis 1 of the gathered points is view-major, the same number of pixels per view.
-    observers = np.stack([v.world_from_sensor[:3, 3] for v in views])
-    seen_from = observers[idx // per_view]  # (N, k, 3)
+    seen_from = observers[view_of[rows, idx] if view_of.ndim == 2 else view_of[idx]]  # (N, k, 3)
     sight = np.sum(np.where(near_ok[..., None], unit(seen_from - near), 0.0), axis=1)
     normals = np.where(ok[:, None], orient_outward(np.nan_to_num(normals), sight), np.nan)
     return normals, centroids, ok
@@ -138,6 +140,32 @@ def _gather(
         strict=True,
     )
     return np.concatenate(pts, axis=1), np.concatenate(valid, axis=1)
+
+
+def _gather_own(
+    views: list[DepthView],
+    positions_m: FloatArray,
+    window_px: int,
+    own_view: npt.NDArray[np.intp],
+    k: int,
+) -> tuple[FloatArray, BoolArray, npt.NDArray[np.intp]]:
+    """Window points of each position's own view only: (N, M, 3), valid (N, M) and the view
+    of each point (N, M), M = max(W * W, k) (invalid padding up to k).
+
+    One window per candidate instead of one per candidate and view: the cost grows with the
+    candidates alone, not with candidates x sensors. The points outside a candidate's own
+    view were never its neighbours, so the normals are those of gathering every view.
+    """
+    n, m = positions_m.shape[0], window_px * window_px
+    width = max(m, k)
+    pts = np.zeros((n, width, 3))
+    valid = np.zeros((n, width), dtype=bool)
+    view_of = np.zeros((n, width), dtype=np.intp)
+    for v in np.unique(own_view[own_view >= 0]):
+        rows = np.flatnonzero(own_view == v)
+        p, ok = _gather([views[v]], positions_m[rows], window_px)
+        pts[rows, :m], valid[rows, :m], view_of[rows] = p, ok, v
+    return pts, valid, view_of
 
 
 def orient_outward(normals: FloatArray, sight: FloatArray) -> FloatArray:

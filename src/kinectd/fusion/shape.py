@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -61,6 +62,25 @@ _REFINE_EVERY = 30  # frame sets between re-estimates of the refinement's target
 _ESTIMATE_EVERY = 5  # during the warm-up: the first set, every 5th and the last
 _MIRROR_X = np.array([-1.0, 1.0, 1.0])
 _INLIER_M = 0.15  # a candidate further than this from the solved joint is no sample
+
+
+# Each candidate sensor is paired with this many next ones (cyclically) for the bone-length
+# products: every pair up to 2 * 4 + 1 = 9 candidates (a 16-sensor ring's facing half),
+# 4 C pairs beyond, so that the cost grows linearly in the sensors instead of C^2 / 2.
+PAIRS_PER_SENSOR: Final = 4
+
+
+def sensor_pairs(count: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """Pairs (a, b), a < b, of ``count`` candidates whose cyclic distance min(b - a,
+    count - b + a) is at most :data:`PAIRS_PER_SENSOR`, in ``np.triu_indices`` order: all
+    pairs (exactly ``np.triu_indices(count, 1)``) up to 2 * PAIRS_PER_SENSOR + 1
+    candidates, ``PAIRS_PER_SENSOR * count`` pairs beyond. Candidates come in config order,
+    which on a ring is around it: a sensor's partners are its neighbours on both sides."""
+    first = np.repeat(np.arange(count), PAIRS_PER_SENSOR)
+    second = (first + np.tile(np.arange(1, PAIRS_PER_SENSOR + 1), count)) % count
+    pairs = np.stack([np.minimum(first, second), np.maximum(first, second)], axis=1)
+    pairs = np.unique(pairs[pairs[:, 0] != pairs[:, 1]], axis=0)  # sorted: triu order
+    return pairs[:, 0], pairs[:, 1]
 
 
 class _Pools:
@@ -227,8 +247,8 @@ class BodyShapeEstimator:
         tracked: npt.NDArray[np.bool_],
         directions: FloatArray | None,
     ) -> None:
-        """Squared-length samples of every bone: b_c . b_c' of two sensors c < c' that both
-        track both ends (unbiased: independent errors have zero mean product), else one
+        """Squared-length samples of every bone: b_c . b_c' of two sensors c < c' (of
+        :func:`sensor_pairs`) that both track both ends (unbiased: independent errors have zero mean product), else one
         sensor's bone projected on the solved direction (or its norm), squared."""
         parent, child = self._bones[:, 0], self._bones[:, 1]
         vec = pos[:, child] - pos[:, parent]  # (C, B, 3)
@@ -236,7 +256,7 @@ class BodyShapeEstimator:
         vec = np.where(ok[..., None], vec, 0.0)
         c = vec.shape[0]
         if c >= 2:
-            a, b = np.triu_indices(c, 1)
+            a, b = sensor_pairs(c)
             cross = np.einsum("pbk,pbk->pb", vec[a], vec[b])  # (pairs, B)
             both = ok[a] & ok[b]
             self._add(self._pair_samples, cross, both, child)
