@@ -9,10 +9,16 @@ its own period and is not part of this curve) on one core for two kinds of frame
   processes compute the depth features themselves (normals then come from skeleton
   geometry, occlusion is not tested);
 - ``depth``: skeletons with 640x480 depth (the current path: normals from the merged cloud,
-  occlusion against each sensor's own depth).
+  occlusion against each sensor's own depth);
+- ``depth_own``: the same with ``normals.cloud = "own"`` (each candidate's own sensor's
+  depth only, what a capture process can compute at the edge).
 
-Each frame set is stepped by both fusers in turn (a slower moment of this shared machine
-falls on both alike). Reported per C and kind: the median, 95th percentile and worst step
+And ``matcher``: the frame-set matcher's cost per set (``FrameSetMatcher.push`` of C
+free-running sensors' frames with jitter, 600 sets), the other per-set work of the worker.
+
+Times are the process's CPU time (``time.process_time``), not wall time: on this shared
+machine other jobs take the core for whole milliseconds, which CPU time leaves out. Each
+frame set is stepped by every fuser in turn (a slower moment falls on all alike). Reported per C and kind: the median, 95th percentile and worst step
 in ms over every frame set of every motion and seed, and the median per sensor.
 
 Usage: python bench/fusion_scaling.py [--sensors 1 2 4 8 12 16] [--frames 60]
@@ -41,12 +47,13 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from kinectd.fusion.fuser import Fuser  # noqa: E402
-from kinectd.fusion.params import FacingDetector, FusionParams  # noqa: E402
+from kinectd.fusion.params import FacingDetector, FusionParams, NormalCloud  # noqa: E402
 from kinectd.fusion.types import SensorFrame  # noqa: E402
 from kinectd.sim.rig import ring_rig  # noqa: E402
 from kinectd.sim.scene import simulate_sequence  # noqa: E402
+from kinectd.sync.matcher import FrameSetMatcher, MatcherParams  # noqa: E402
 
-KINDS = ("skeleton", "depth")
+KINDS = ("skeleton", "depth", "depth_own")
 Take = list[list[SensorFrame]]  # frame sets of one motion and seed
 
 
@@ -74,14 +81,40 @@ def time_steps(takes: list[Take], params: FusionParams) -> dict[str, np.ndarray]
     """Step times (ms) of each kind over every take: a fresh fuser per take and kind."""
     out: dict[str, list[float]] = {k: [] for k in KINDS}
     for take in takes:
-        per_kind = {"skeleton": skeleton_only(take), "depth": take}
-        fusers = {k: Fuser(params) for k in KINDS}
+        per_kind = {"skeleton": skeleton_only(take), "depth": take, "depth_own": take}
+        own = dataclasses.replace(
+            params, normals=dataclasses.replace(params.normals, cloud=NormalCloud.OWN)
+        )
+        fusers = {k: Fuser(own if k == "depth_own" else params) for k in KINDS}
         for i in range(len(take)):
             for kind in KINDS:
-                t0 = time.perf_counter()
+                t0 = time.process_time()
                 fusers[kind].step(per_kind[kind][i])
-                out[kind].append(time.perf_counter() - t0)
+                out[kind].append(time.process_time() - t0)
     return {k: np.array(v) * 1e3 for k, v in out.items()}
+
+
+def matcher_steps(sensors: int, sets: int = 600, seed: int = 1) -> np.ndarray:
+    """Time (ms) of pushing each frame set's frames into a matcher: C sensors at 30 fps with
+    random phases and +-1 ms jitter, each frame arriving 3 ms after its stamp."""
+    period_ns = 33_333_333
+    names = tuple(f"k{i}" for i in range(sensors))
+    rng = np.random.default_rng(seed)
+    phases = rng.integers(0, period_ns // 3, sensors)
+    frames = sorted(
+        (k * period_ns + int(phases[i]) + int(rng.integers(-1_000_000, 1_000_000)), names[i])
+        for k in range(sets)
+        for i in range(sensors)
+    )
+    matcher: FrameSetMatcher[None] = FrameSetMatcher(MatcherParams(sensors=names))
+    out = []
+    for start in range(0, len(frames), sensors):
+        t0 = time.process_time()
+        for ts, name in frames[start : start + sensors]:
+            matcher.push(name, ts, None, ts + 3_000_000)
+        out.append(time.process_time() - t0)
+    ms: np.ndarray = np.array(out) * 1e3
+    return ms
 
 
 def summary(sensors: int, ms: np.ndarray) -> dict[str, float]:
@@ -132,11 +165,13 @@ def main() -> int:
         ]
         print(profile(takes, params))
         return 0
-    rows: dict[str, list[dict[str, float]]] = {k: [] for k in KINDS}
+    rows: dict[str, list[dict[str, float]]] = {k: [] for k in (*KINDS, "matcher")}
     print(f"{'kind':<9} {'C':>3} {'median ms':>10} {'p95 ms':>8} {'worst ms':>9} {'ms/sensor':>10}")
     for c in args.sensors:
         takes = [simulate_take(c, m, s, args.frames) for m in args.motions for s in args.seeds]
-        for kind, ms in time_steps(takes, params).items():
+        timed = time_steps(takes, params)
+        timed["matcher"] = matcher_steps(c)
+        for kind, ms in timed.items():
             r = summary(c, ms)
             rows[kind].append(r)
             print(

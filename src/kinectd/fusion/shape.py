@@ -248,8 +248,9 @@ class BodyShapeEstimator:
         directions: FloatArray | None,
     ) -> None:
         """Squared-length samples of every bone: b_c . b_c' of two sensors c < c' (of
-        :func:`sensor_pairs`) that both track both ends (unbiased: independent errors have zero mean product), else one
-        sensor's bone projected on the solved direction (or its norm), squared."""
+        :func:`sensor_pairs`) that both track both ends (unbiased: independent errors have
+        zero mean product), else one sensor's bone projected on the solved direction (or its
+        norm), squared."""
         parent, child = self._bones[:, 0], self._bones[:, 1]
         vec = pos[:, child] - pos[:, parent]  # (C, B, 3)
         ok = tracked[:, parent] & tracked[:, child] & np.isfinite(vec).all(axis=2)

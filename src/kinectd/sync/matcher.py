@@ -317,6 +317,25 @@ class _Survey:
     lag_ns: int = 0  # how late the awaited sensors' frames arrive: the budget starts then
 
 
+@dataclass(slots=True)
+class _LagFloors:
+    """The smallest arrival lag of the sensors, and the smallest without any one of them."""
+
+    lowest_ns: int | None = None
+    lowest_index: int = -1  # whose lag lowest_ns is
+    second_ns: int | None = None  # the smallest of the others (equal to lowest_ns on a tie)
+
+    def add(self, index: int, lag_ns: int) -> None:
+        if self.lowest_ns is None or lag_ns < self.lowest_ns:
+            self.second_ns, self.lowest_ns, self.lowest_index = self.lowest_ns, lag_ns, index
+        elif self.second_ns is None or lag_ns < self.second_ns:
+            self.second_ns = lag_ns
+
+    def without(self, index: int) -> int | None:
+        """The smallest lag of the sensors other than ``index``; None: unknown."""
+        return self.second_ns if index == self.lowest_index else self.lowest_ns
+
+
 def _round_div(value: int, divisor: int) -> int:
     """``value / divisor`` rounded to the nearest integer (halves up), in integers."""
     return (value + divisor // 2) // divisor
@@ -466,17 +485,19 @@ class FrameSetMatcher(Generic[T]):
             return own_ns
         return others_ns
 
-    def _lag_floor_ns(self, without: _Track[T] | None = None) -> int | None:
-        """The smallest arrival lag of the sensors (other than ``without``); None: unknown."""
-        lags = [
-            t.lag_ns for t in self._tracks.values() if t is not without and t.lag_ns is not None
-        ]
-        return min(lags) if lags else None
+    def _lag_floors(self) -> _LagFloors:
+        """The two smallest arrival lags, once per survey of all sensors (O(C), where asking
+        each sensor for the others' floor would be O(C^2)); lags change only on a push."""
+        floors = _LagFloors()
+        for t in self._tracks.values():
+            if t.lag_ns is not None:
+                floors.add(t.index, t.lag_ns)
+        return floors
 
-    def _out_of_line(self, track: _Track[T]) -> bool:
+    def _out_of_line(self, track: _Track[T], floors: _LagFloors | None = None) -> bool:
         """Its frames arrive more than ``max_ahead_ns`` later than another sensor's: its clock
         is behind theirs (or its link that slow); it is not waited for, nor lays the grid."""
-        floor_ns = self._lag_floor_ns(without=track)
+        floor_ns = (floors or self._lag_floors()).without(track.index)
         if track.lag_ns is None or floor_ns is None:
             return False
         return track.lag_ns - floor_ns > self._params.max_ahead_ns
@@ -518,10 +539,11 @@ class FrameSetMatcher(Generic[T]):
         slot is centred on them.
         """
         # A grid laid on a clock far behind the others' would hold their frames back that far.
+        floors = self._lag_floors()
         heads = {
             name: t.queue[0].ts_ns
             for name, t in self._tracks.items()
-            if t.queue and not self._out_of_line(t)
+            if t.queue and not self._out_of_line(t, floors)
         }
         if not heads:
             return False
@@ -544,6 +566,7 @@ class FrameSetMatcher(Generic[T]):
         """Drop frames of passed slots, then see where each sensor stands for slot ``ref_ns``."""
         survey = _Survey(ends_ns={}, counts={}, waiting=False, next_offset=None)
         awaited: list[_Track[T]] = []
+        floors = self._lag_floors()
         for name, track in self._tracks.items():
             self._drop_passed(track, track.start_ns)
             if track.phase_ns is None and track.queue:
@@ -552,7 +575,7 @@ class FrameSetMatcher(Generic[T]):
             end_ns = ref_ns + (track.phase_ns or 0) + self._half_ns
             survey.ends_ns[name] = end_ns
             if not track.queue:
-                if self._is_live(track, ref_ns):
+                if self._is_live(track, ref_ns, floors):
                     survey.waiting = True
                     awaited.append(track)
                 continue
@@ -597,13 +620,13 @@ class FrameSetMatcher(Generic[T]):
             count += 1
         return count
 
-    def _is_live(self, track: _Track[T], ref_ns: int) -> bool:
+    def _is_live(self, track: _Track[T], ref_ns: int, floors: _LagFloors) -> bool:
         """Heard from within ``absent_after_ns`` of the slot's centre, counting in how much
         later than the earliest sensors' its frames arrive (a delayed or stepped-back clock
         is not an absent one)."""
-        if self._out_of_line(track):
+        if self._out_of_line(track, floors):
             return False
-        floor_ns = self._lag_floor_ns()
+        floor_ns = floors.lowest_ns
         behind_ns = max((track.lag_ns or 0) - (floor_ns or 0), 0)
         return self._heard_ns(track) + behind_ns >= ref_ns - self._params.absent_after_ns
 
