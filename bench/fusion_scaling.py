@@ -18,8 +18,9 @@ free-running sensors' frames with jitter, 600 sets), the other per-set work of t
 
 Times are the process's CPU time (``time.process_time``), not wall time: on this shared
 machine other jobs take the core for whole milliseconds, which CPU time leaves out. Each
-frame set is stepped by every fuser in turn (a slower moment falls on all alike). Reported per C and kind: the median, 95th percentile and worst step
-in ms over every frame set of every motion and seed, and the median per sensor.
+frame set is stepped by every fuser in turn (a slower moment falls on all alike). Reported
+per C and kind: the median, 95th percentile and worst step in ms over every frame set of
+every motion and seed, and the median per sensor.
 
 Usage: python bench/fusion_scaling.py [--sensors 1 2 4 8 12 16] [--frames 60]
        [--seeds 1 2] [--motions walk_circle turn_in_place] [--json OUT]
