@@ -25,6 +25,9 @@ every motion and seed, and the median per sensor.
 Usage: python bench/fusion_scaling.py [--sensors 1 2 4 8 12 16] [--frames 60]
        [--seeds 1 2] [--motions walk_circle turn_in_place] [--json OUT]
        [--profile C]   (cProfile of the C-sensor steps, both kinds: the top functions)
+       [--pairs C]     (accuracy of the body shape's bounded sensor pairs against all
+                        pairs, solve mode, a C-ring with facing widened to 150 degrees so
+                        that more than 9 sensors face: the only case where they differ)
 """
 
 from __future__ import annotations
@@ -47,11 +50,13 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from kinectd.fusion import shape as shape_module  # noqa: E402
 from kinectd.fusion.fuser import Fuser  # noqa: E402
 from kinectd.fusion.params import FacingDetector, FusionParams, NormalCloud  # noqa: E402
 from kinectd.fusion.types import SensorFrame  # noqa: E402
 from kinectd.sim.rig import ring_rig  # noqa: E402
 from kinectd.sim.scene import simulate_sequence  # noqa: E402
+from kinectd.skeleton.topology import KINECT_V1  # noqa: E402
 from kinectd.sync.matcher import FrameSetMatcher, MatcherParams  # noqa: E402
 
 KINDS = ("skeleton", "depth", "depth_own")
@@ -130,6 +135,64 @@ def summary(sensors: int, ms: np.ndarray) -> dict[str, float]:
     }
 
 
+def pairs_accuracy(
+    sensors: int, motions: list[str], seeds: list[int], seconds: float
+) -> dict[str, dict[str, float]]:
+    """Joint and bone-length errors of solve mode with the bounded pairs
+    (:func:`kinectd.fusion.shape.sensor_pairs`) and with all pairs (the former estimator),
+    over the same takes: median, 95th percentile and worst of the per-frame mean joint error
+    (after the shape's warm-up), and of the final bone lengths' error against the truth's."""
+    base = geometric_params()
+    wide = dataclasses.replace(base, facing=dataclasses.replace(base.facing, max_angle_deg=150.0))
+    estimators = {"bounded pairs": shape_module.sensor_pairs, "all pairs": _all_pairs}
+    joint: dict[str, list[float]] = {k: [] for k in estimators}
+    bone: dict[str, list[float]] = {k: [] for k in estimators}
+    facing: list[int] = []
+    for motion in motions:
+        for seed in seeds:
+            rng = np.random.default_rng(seed)
+            rig = ring_rig(sensors)
+            sets = list(simulate_sequence(motion, seconds, rig, rng, with_rgb=False))
+            sets = [(t, [dataclasses.replace(f, depth_mm=None) for f in fs]) for t, fs in sets]
+            truth_len = _true_lengths(sets[0][0])
+            for name, pairs in estimators.items():
+                shape_module.sensor_pairs = pairs
+                fuser = Fuser(wide)
+                for i, (truth, frames) in enumerate(sets):
+                    s = fuser.step(frames)
+                    facing.append(len(s.facing))
+                    if i >= wide.bone_lengths.warmup_frames:
+                        err = np.linalg.norm(s.positions_m - truth, axis=1)
+                        joint[name].append(float(np.nanmean(err)))
+                lengths = fuser.bone_lengths.ideal_lengths_m()
+                bone[name] += list(np.abs(lengths - truth_len) * 1e3)
+    shape_module.sensor_pairs = estimators["bounded pairs"]
+    out = {}
+    for name in estimators:
+        j, b = np.array(joint[name]) * 100.0, np.array(bone[name])
+        out[name] = {
+            "joint_median_cm": float(np.median(j)),
+            "joint_p95_cm": float(np.percentile(j, 95)),
+            "joint_worst_cm": float(np.max(j)),
+            "bone_median_mm": float(np.median(b)),
+            "bone_worst_mm": float(np.max(b)),
+            "facing_median": float(np.median(facing)),
+        }
+    return out
+
+
+def _all_pairs(count: int) -> tuple[np.ndarray, np.ndarray]:
+    a, b = np.triu_indices(count, 1)
+    return a, b
+
+
+def _true_lengths(truth: np.ndarray) -> np.ndarray:
+    """The truth's bone lengths in ``Topology.bones`` order (the body is rigid)."""
+    pairs = KINECT_V1.bones_array()
+    lengths: np.ndarray = np.linalg.norm(truth[pairs[:, 1]] - truth[pairs[:, 0]], axis=1)
+    return lengths
+
+
 def profile(takes: list[Take], params: FusionParams, top: int = 25) -> str:
     """cProfile of stepping every take (both kinds), sorted by own time."""
     prof = cProfile.Profile()
@@ -151,15 +214,29 @@ def main() -> int:
     ap.add_argument("--motions", nargs="+", default=["walk_circle", "turn_in_place"])
     ap.add_argument("--json", type=Path, metavar="OUT")
     ap.add_argument("--profile", type=int, metavar="C", help="profile the C-sensor steps")
+    ap.add_argument("--pairs", type=int, metavar="C", help="bounded vs all pairs, C sensors")
+    ap.add_argument("--seconds", type=float, default=5.0, help="--pairs: seconds per take")
     args = ap.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     params = geometric_params()
     load = os.getloadavg()[0]
     print(
         f"Fuser.step, 1 of {os.cpu_count()} cores (load {load:.2f}); {args.frames} frame "
         f"sets x motions {args.motions} x seeds {args.seeds} per rig"
     )
+    if args.pairs is not None:
+        acc = pairs_accuracy(args.pairs, args.motions, args.seeds, args.seconds)
+        for name, r in acc.items():
+            print(
+                f"{name:<14} joint error median {r['joint_median_cm']:.2f} cm, p95 "
+                f"{r['joint_p95_cm']:.2f}, worst {r['joint_worst_cm']:.2f}; bone length error "
+                f"median {r['bone_median_mm']:.1f} mm, worst {r['bone_worst_mm']:.1f}; "
+                f"facing sensors median {r['facing_median']:.0f}"
+            )
+        if args.json is not None:
+            args.json.write_text(json.dumps(acc, indent=2) + "\n")
+        return 0
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     if args.profile is not None:
         takes = [
             simulate_take(args.profile, m, s, args.frames) for m in args.motions for s in args.seeds

@@ -42,6 +42,10 @@ from kinectd.sim.rig import sensor_names
 from kinectd.transport import Transport
 
 WARM_UP_S = 4.0
+# 16 capture processes and the worker start slowly on two busy cores, and a worker flooded
+# with full frames answers its control socket late: bounded waits, not fixed sleeps.
+FIRST_SKELETON_S = 120.0
+STATUS_TIMEOUT_S = 30.0
 
 
 def _tree(pid: int) -> list[int]:
@@ -87,12 +91,16 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
     transport = Transport()
     try:
         sub = Subscriber(cfg.service.skeleton_endpoint, transport=transport)
-        end_warm = time.monotonic() + WARM_UP_S + 3.0  # + the take's shared start delay
+        first_deadline = time.monotonic() + FIRST_SKELETON_S
+        while sub.receive(timeout_s=0.1) is None:
+            if time.monotonic() > first_deadline or run.poll() is not None:
+                raise RuntimeError(f"{n} sensors: no skeleton within {FIRST_SKELETON_S:g} s")
+        end_warm = time.monotonic() + WARM_UP_S
         while time.monotonic() < end_warm:
             sub.receive(timeout_s=0.1)
         pids = _tree(run.pid)
         control = Controller(cfg.service.control_endpoint, transport=transport)
-        inbox0 = control.command("status")["status"]["inbox"]["bytes"]
+        inbox0 = control.command("status", STATUS_TIMEOUT_S)["status"]["inbox"]["bytes"]
         cpu0, t0 = _cpu_s(pids), time.monotonic()
         latencies_ms: list[float] = []
         complete_ms: list[float] = []  # sets that every sensor completed
@@ -106,7 +114,7 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
                     complete_ms.append(latencies_ms[-1])
         elapsed = time.monotonic() - t0
         cores = (_cpu_s(pids) - cpu0) / elapsed
-        status = control.command("status")
+        status = control.command("status", STATUS_TIMEOUT_S)
     finally:
         transport.close()
         run.send_signal(signal.SIGTERM)
@@ -117,17 +125,22 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         "sensors": n,
         "cores": cores,
         "skeletons_per_s": len(lat) / elapsed,
-        "latency_p50_ms": float(np.percentile(lat, 50)),
-        "latency_p99_ms": float(np.percentile(lat, 99)),
+        "latency_p50_ms": _percentile(lat, 50),
+        "latency_p99_ms": _percentile(lat, 99),
         "complete_share": s["complete_sets"] / max(s["sets_fused"], 1),
         # Between the two status replies, which bracket the window (each a few ms outside it).
         "fusion_in_bytes_per_s": (s["inbox"]["bytes"] - inbox0) / elapsed,
         "published_p50_ms": s["latency_ms"]["p50"],
         "fuse_p50_ms": s["fuse_ms"]["p50"],
         "arrival_ms": float(np.median([v["clock_offset_ms"] for v in s["sensors"].values()])),
-        "complete_latency_p50_ms": float(np.percentile(lat_complete, 50)),
-        "complete_latency_p99_ms": float(np.percentile(lat_complete, 99)),
+        "complete_latency_p50_ms": _percentile(lat_complete, 50),
+        "complete_latency_p99_ms": _percentile(lat_complete, 99),
     }
+
+
+def _percentile(values: np.ndarray, q: float) -> float:
+    """NaN when there is nothing to rank (an overloaded rig may fuse no complete set)."""
+    return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
 def main() -> int:
