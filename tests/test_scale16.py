@@ -107,3 +107,21 @@ def test_the_fusion_fuses_16_simulated_sensors(
         errors.append(float(np.nanmean(np.linalg.norm(s.positions_m - truth, axis=1))))
     assert np.isfinite(errors).all()
     assert np.median(errors) < 0.10
+
+
+def test_check_config_accepts_a_16_sensor_rig_file(tmp_path: Path) -> None:
+    """The command an operator runs first, on a 16-ring with every endpoint defaulted."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "rig16.toml"
+    path.write_text(dump_config(_rig16()))
+    done = subprocess.run(
+        [sys.executable, "-m", "kinectd", "check-config", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "16 sensors" in done.stdout + done.stderr
