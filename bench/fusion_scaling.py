@@ -219,11 +219,9 @@ def main() -> int:
     args = ap.parse_args()
     params = geometric_params()
     load = os.getloadavg()[0]
-    print(
-        f"Fuser.step, 1 of {os.cpu_count()} cores (load {load:.2f}); {args.frames} frame "
-        f"sets x motions {args.motions} x seeds {args.seeds} per rig"
-    )
+    takes = f"motions {args.motions} x seeds {args.seeds}"
     if args.pairs is not None:
+        print(f"{os.cpu_count()} cores (load {load:.2f}); {args.seconds:g} s takes x {takes}")
         acc = pairs_accuracy(args.pairs, args.motions, args.seeds, args.seconds)
         for name, r in acc.items():
             print(
@@ -237,6 +235,10 @@ def main() -> int:
         return 0
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    print(
+        f"Fuser.step, 1 of {os.cpu_count()} cores (load {load:.2f}); {args.frames} frame "
+        f"sets x {takes} per rig"
+    )
     if args.profile is not None:
         takes = [
             simulate_take(args.profile, m, s, args.frames) for m in args.motions for s in args.seeds
