@@ -219,9 +219,9 @@ def main() -> int:
     args = ap.parse_args()
     params = geometric_params()
     load = os.getloadavg()[0]
-    takes = f"motions {args.motions} x seeds {args.seeds}"
+    sweep = f"motions {args.motions} x seeds {args.seeds}"
     if args.pairs is not None:
-        print(f"{os.cpu_count()} cores (load {load:.2f}); {args.seconds:g} s takes x {takes}")
+        print(f"{os.cpu_count()} cores (load {load:.2f}); {args.seconds:g} s takes x {sweep}")
         acc = pairs_accuracy(args.pairs, args.motions, args.seeds, args.seconds)
         for name, r in acc.items():
             print(
@@ -237,7 +237,7 @@ def main() -> int:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     print(
         f"Fuser.step, 1 of {os.cpu_count()} cores (load {load:.2f}); {args.frames} frame "
-        f"sets x {takes} per rig"
+        f"sets x {sweep} per rig"
     )
     if args.profile is not None:
         takes = [
