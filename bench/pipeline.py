@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,7 @@ from kinectd.client import Controller, Subscriber
 from kinectd.config import Config, ring_sensors
 from kinectd.config_dump import dump_config
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
+from kinectd.protocol.messages import SkeletonMessage
 from kinectd.recording.mcap_file import Compression
 from kinectd.services.health import percentiles_ms
 from kinectd.services.run import replaying
@@ -47,6 +49,10 @@ from kinectd.sim.rig import sensor_names
 from kinectd.transport import Transport
 
 WARM_UP_S = 4.0
+# 16 capture processes and the worker start slowly on two busy cores, and a worker flooded
+# with full frames answers its control socket late: bounded waits, not fixed sleeps.
+FIRST_SKELETON_S = 120.0
+STATUS_TIMEOUT_S = 30.0
 
 
 def _tree(pid: int) -> list[int]:
@@ -67,14 +73,34 @@ def _cpu_s(pids: list[int]) -> float:
     return total / os.sysconf("SC_CLK_TCK")
 
 
-def _percentile(values: np.ndarray, q: float) -> float:
-    return float(np.percentile(values, q)) if values.size else float("nan")
-
-
 def _stage_medians_ms(rows: list[dict[str, int]], delivery_ns: list[int]) -> dict[str, Any]:
     """The median of each stage, of their sum (end to end) and of the delivery, in ms."""
     medians = {name: v["p50"] for name, v in summary_ms(rows).items()}
     return {**medians, "delivery": percentiles_ms(delivery_ns)["p50"], "skeletons": len(rows)}
+
+
+@dataclass
+class _Window:
+    """What the subscriber saw of one rig in the measured window."""
+
+    sensors: int
+    latencies_ms: list[float] = field(default_factory=list)
+    complete_ms: list[float] = field(default_factory=list)  # sets every sensor completed
+    stage_rows: list[dict[str, int]] = field(default_factory=list)  # stamped skeletons' stages
+    delivery_ns: list[int] = field(default_factory=list)  # its publication -> receipt here
+
+    def add(self, m: SkeletonMessage | None) -> None:
+        if m is None:
+            return
+        received_ns = time.monotonic_ns()
+        newest_ns = max(f.host_ts_ns for f in m.fused)
+        self.latencies_ms.append((received_ns - newest_ns) / 1e6)
+        durations = None if m.stages is None else stage_durations_ns(m.stages)
+        if m.stages is not None and durations is not None:
+            self.stage_rows.append(durations)
+            self.delivery_ns.append(received_ns - m.stages.published_ns)
+        if len(m.fused) == self.sensors:
+            self.complete_ms.append(self.latencies_ms[-1])
 
 
 def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, Any]:
@@ -102,7 +128,11 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, A
     transport = Transport()
     try:
         sub = Subscriber(cfg.service.skeleton_endpoint, transport=transport)
-        end_warm = time.monotonic() + WARM_UP_S + 3.0  # + the take's shared start delay
+        first_deadline = time.monotonic() + FIRST_SKELETON_S
+        while sub.receive(timeout_s=0.1) is None:
+            if time.monotonic() > first_deadline or run.poll() is not None:
+                raise RuntimeError(f"{n} sensors: no skeleton within {FIRST_SKELETON_S:g} s")
+        end_warm = time.monotonic() + WARM_UP_S
         while time.monotonic() < end_warm:
             sub.receive(timeout_s=0.1)
         pids = _tree(run.pid)
@@ -112,38 +142,24 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, A
         while sub.receive(timeout_s=0.0) is not None:
             pass  # what queued meanwhile is not this window's
         cpu0, t0 = _cpu_s(pids), time.monotonic()
-        latencies_ms: list[float] = []
-        complete_ms: list[float] = []  # sets that every sensor completed
-        stage_rows: list[dict[str, int]] = []  # each stamped skeleton's stages
-        delivery_ns: list[int] = []  # its publication -> its receipt here
-        end = t0 + seconds
-        while time.monotonic() < end:
-            m = sub.receive(timeout_s=0.1)
-            if m is not None:
-                received_ns = time.monotonic_ns()
-                newest_ns = max(f.host_ts_ns for f in m.fused)
-                latencies_ms.append((received_ns - newest_ns) / 1e6)
-                durations = None if m.stages is None else stage_durations_ns(m.stages)
-                if m.stages is not None and durations is not None:
-                    stage_rows.append(durations)
-                    delivery_ns.append(received_ns - m.stages.published_ns)
-                if len(m.fused) == n:
-                    complete_ms.append(latencies_ms[-1])
+        window = _Window(n)
+        while time.monotonic() < t0 + seconds:
+            window.add(sub.receive(timeout_s=0.1))
         elapsed = time.monotonic() - t0
         cores = (_cpu_s(pids) - cpu0) / elapsed
-        status = control.command("status")
+        status = control.command("status", STATUS_TIMEOUT_S)
     finally:
         transport.close()
         run.send_signal(signal.SIGTERM)
         run.wait(timeout=30)
     s = status["status"]
-    lat, lat_complete = np.array(latencies_ms), np.array(complete_ms)
+    lat, lat_complete = np.array(window.latencies_ms), np.array(window.complete_ms)
     return {
         "sensors": n,
         "cores": cores,
         "skeletons_per_s": len(lat) / elapsed,
-        "latency_p50_ms": float(np.percentile(lat, 50)),
-        "latency_p99_ms": float(np.percentile(lat, 99)),
+        "latency_p50_ms": _percentile(lat, 50),
+        "latency_p99_ms": _percentile(lat, 99),
         "complete_share": s["complete_sets"] / max(s["sets_fused"], 1),
         # Between the two status replies, which bracket the window (each a few ms outside it).
         "fusion_in_bytes_per_s": (s["inbox"]["bytes"] - inbox0) / elapsed,
@@ -153,8 +169,13 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, A
         # NaN when no set in the window was complete (an overloaded machine).
         "complete_latency_p50_ms": _percentile(lat_complete, 50),
         "complete_latency_p99_ms": _percentile(lat_complete, 99),
-        "stages_ms": _stage_medians_ms(stage_rows, delivery_ns),
+        "stages_ms": _stage_medians_ms(window.stage_rows, window.delivery_ns),
     }
+
+
+def _percentile(values: np.ndarray, q: float) -> float:
+    """NaN when there is nothing to rank (an overloaded rig may fuse no complete set)."""
+    return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
 def main() -> int:
