@@ -27,7 +27,7 @@ from kinectd.fusion.facing import (
     torso_forward,
 )
 from kinectd.fusion.filters import OneEuroFilter
-from kinectd.fusion.normals import DepthView, candidate_normals
+from kinectd.fusion.normals import DepthView, candidate_normals, skeleton_normals
 from kinectd.fusion.params import (
     FacingDetector,
     FusionMode,
@@ -206,14 +206,44 @@ class Fuser:
         return _Prepared(tuple(frames), world, states, valid, ts)
 
     def _detect_faces(self, prep: _Prepared, views: Sequence[SensorView]) -> dict[str, bool] | None:
-        if self._face_detector is None or self.params.facing.detector is FacingDetector.GEOMETRIC:
+        """Per valid sensor with a face search: whether it showed a face. The capture's own
+        search (``features.face``) where the frame carries one, else the detector on the
+        frame's RGB (an older capture process or an imported take)."""
+        if self.params.facing.detector is FacingDetector.GEOMETRIC:
             return None
-        head = self._topology.index("Head")
+        edge = {
+            i: f.features.face
+            for i, f in enumerate(prep.frames)
+            if prep.valid[i] and f.features is not None and f.features.face is not None
+        }
+        if self._face_detector is None and not edge:
+            return None
         profiles = self._facing.profile_search(views)
+        # The capture tried the profiles whenever no frontal face showed; a profile counts
+        # only where the tracker would have searched for one.
+        found = {
+            prep.frames[i].sensor: face.frontal or (bool(face.profile) and profiles[i])
+            for i, face in edge.items()
+        }
+        if self._face_detector is not None:
+            self._search_images(prep, profiles, set(edge), found)
+        return found
+
+    def _search_images(
+        self,
+        prep: _Prepared,
+        profiles: Sequence[bool],
+        skip: set[int],
+        found: dict[str, bool],
+    ) -> None:
+        """The fusion-side face search on the frames' RGB, every ``face_period_ms``."""
+        detector = self._face_detector
+        if detector is None:
+            return
+        head = self._topology.index("Head")
         period_us = round(self.params.facing.face_period_ms * 1000)
-        found: dict[str, bool] = {}
         for i, f in enumerate(prep.frames):
-            if f.rgb is None or not prep.valid[i]:
+            if f.rgb is None or not prep.valid[i] or i in skip:
                 continue
             recent = self._faces.get(f.sensor)
             if recent is not None and 0 <= prep.timestamp_us - recent[0] < period_us:
@@ -221,7 +251,7 @@ class Fuser:
                 continue
             search = face_search(f.joints_m[head], f.calibration, self.params.facing)
             hit = search is not None and bool(
-                self._face_detector.detect(f.rgb, replace(search, profiles=profiles[i]))
+                detector.detect(f.rgb, replace(search, profiles=profiles[i]))
             )
             searched_us = prep.timestamp_us
             if recent is None:
@@ -231,7 +261,6 @@ class Fuser:
                 searched_us -= period_us * i // len(prep.frames)
             self._faces[f.sensor] = (searched_us, hit)
             found[f.sensor] = hit
-        return found
 
     # -- fusion ------------------------------------------------------------------------------
 
@@ -301,18 +330,7 @@ class Fuser:
         heading: FloatArray,
     ) -> _CandidateCosts:
         """phi, omega, R and O of every candidate (F, J), and where its normal came from."""
-        n = self.params.normals
-        normals, from_depth = candidate_normals(
-            pos,
-            _depth_views(prep),
-            heading,
-            n.neighbours,
-            n.window_px,
-            n.max_distance_m,
-            self._topology,
-            n.max_surface_variation,
-            own_view=self._own_views(prep, cand),
-        )
+        normals, from_depth = self._normals(prep, cand, pos, heading)
         sensor_pos = np.stack([prep.frames[i].calibration.position_m for i in cand])
         phi, ndotv = costs.orientation_phi(normals, pos, sensor_pos)
         usable = np.asarray(np.isfinite(pos).all(axis=2), dtype=bool)
@@ -467,27 +485,65 @@ class Fuser:
             faces_detected=_faces(prep, decision),
         )
 
-    def _own_views(
-        self, prep: _Prepared, cand: npt.NDArray[np.intp]
-    ) -> npt.NDArray[np.intp] | None:
-        """Each candidate's index among the depth views, for ``NormalCloud.OWN``."""
-        if self.params.normals.cloud is NormalCloud.MERGED:
-            return None
-        with_depth = [i for i, f in enumerate(prep.frames) if f.depth_mm is not None]
-        return np.array(
-            [with_depth.index(i) if i in with_depth else -1 for i in cand], dtype=np.intp
-        )
+    def _normals(
+        self,
+        prep: _Prepared,
+        cand: npt.NDArray[np.intp],
+        pos: FloatArray,
+        heading: FloatArray,
+    ) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+        """Outward world normals (F, J, 3) of the candidates, and which came from depth.
+
+        A candidate whose frame carries features takes its capture's own-cloud normals,
+        rotated into the world (``cloud = "own"``; with ``"merged"`` only when the frame set
+        has no depth images to merge); the others are fitted here to the frame set's depth
+        images; what has neither takes the skeleton-geometry normal.
+        """
+        n = self.params.normals
+        views = _depth_views(prep)
+        merged = n.cloud is NormalCloud.MERGED and bool(views)
+        edge = np.array([not merged and prep.frames[i].features is not None for i in cand])
+        normals = skeleton_normals(pos, heading, self._topology)
+        from_depth = np.zeros(pos.shape[:2], dtype=bool)
+        rest = np.flatnonzero(~edge)
+        if views and rest.size:
+            normals[rest], from_depth[rest] = candidate_normals(
+                pos[rest],
+                views,
+                heading,
+                n.neighbours,
+                n.window_px,
+                n.max_distance_m,
+                self._topology,
+                n.max_surface_variation,
+                own_view=None if merged else _own_views(prep, cand[rest]),
+            )
+        for row in np.flatnonzero(edge):
+            f = prep.frames[cand[row]]
+            features = f.features
+            if features is None:
+                continue
+            rotation = f.calibration.world_from_sensor[:3, :3]
+            world = features.normals_sensor.astype(np.float64) @ rotation.T
+            ok = np.isfinite(world).all(axis=1)
+            normals[row, ok] = world[ok]
+            from_depth[row] = ok
+        return normals, from_depth
 
     def _occlusion(self, prep: _Prepared, cand: npt.NDArray[np.intp]) -> FloatArray:
-        """O (F, J): each candidate tested against its own sensor's depth image."""
+        """O (F, J): each candidate tested against its own sensor's depth image (as its
+        capture read it, else the frame's image)."""
         out = np.ones((len(cand), self._topology.num_joints))
         tol = self.params.normals.occlusion_tolerance_m
         for row, i in enumerate(cand):
             f = prep.frames[i]
-            if f.depth_mm is None:
-                continue
             uv, z = f.calibration.depth.project(f.joints_m)
-            surface = depth_at_pixels(f.depth_mm, uv)
+            if f.features is not None:
+                surface = f.features.surface_depth_m.astype(np.float64)
+            elif f.depth_mm is not None:
+                surface = depth_at_pixels(f.depth_mm, uv)
+            else:
+                continue
             out[row] = costs.occlusion_factor(z, surface, tol)
         return out
 
@@ -630,6 +686,16 @@ def _check_frame(frame: SensorFrame, num_joints: int) -> None:
             f"sensor {name}: states: expected integer TrackingState values 0..2, "
             f"got {states.dtype} {states.tolist()}"
         )
+    features = frame.features
+    if features is not None:
+        for field, got, want in (
+            ("normals_sensor", np.shape(features.normals_sensor), (num_joints, 3)),
+            ("surface_depth_m", np.shape(features.surface_depth_m), (num_joints,)),
+        ):
+            if got != want:
+                raise ValueError(
+                    f"sensor {name}: features.{field}: expected shape {want}, got {got}"
+                )
     # Images are indexed through the calibration's intrinsics: another size would be read at
     # the wrong pixels without any error.
     depth = frame.calibration.depth
@@ -649,6 +715,12 @@ def _check_frame(frame: SensorFrame, num_joints: int) -> None:
             f"sensor {name}: rgb: expected a ({rgb.height_px}, {rgb.width_px}, 3) uint8 image, "
             f"got {frame.rgb.dtype} {frame.rgb.shape}"
         )
+
+
+def _own_views(prep: _Prepared, cand: npt.NDArray[np.intp]) -> npt.NDArray[np.intp]:
+    """Each candidate's index among the depth views (-1: none), for ``NormalCloud.OWN``."""
+    with_depth = [i for i, f in enumerate(prep.frames) if f.depth_mm is not None]
+    return np.array([with_depth.index(i) if i in with_depth else -1 for i in cand], dtype=np.intp)
 
 
 def _depth_views(prep: _Prepared) -> list[DepthView]:

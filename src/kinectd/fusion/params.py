@@ -266,3 +266,11 @@ class FusionParams:
     solve: SolveParams = field(default_factory=SolveParams)
     filter: OutputFilter = OutputFilter.NONE
     one_euro: OneEuroParams = field(default_factory=OneEuroParams)
+
+
+def needs_depth_images(params: FusionParams) -> bool:
+    """Whether the fusion needs the sensors' depth images (the ``depth.<sensor>`` topics)
+    beyond the features a ``frame.<sensor>`` carries: only for the paper's merged-cloud
+    normals, which mix every sensor's points. With ``cloud = "own"`` the captures' features
+    hold everything (docs/fusion.md, "Features at the edge")."""
+    return params.normals.cloud is NormalCloud.MERGED
