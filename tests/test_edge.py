@@ -242,10 +242,11 @@ def test_frames_with_neither_features_nor_depth_get_skeleton_normals_and_no_occl
 def test_merged_cloud_uses_the_depth_images_and_features_only_without_them(
     punches: FrameSets,
 ) -> None:
-    merged = FusionParams(mode=FusionMode.SELECT, facing=GEOMETRIC)
-    assert merged.normals.cloud is NormalCloud.MERGED
+    merged = FusionParams(
+        mode=FusionMode.SELECT, facing=GEOMETRIC, normals=NormalParams(cloud=NormalCloud.MERGED)
+    )
     assert needs_depth_images(merged)
-    assert not needs_depth_images(FusionParams(normals=OWN))
+    assert not needs_depth_images(FusionParams())  # the default: own, from the features
     with_features = compact(punches, merged)
     # Features and the depth images (the worker subscribed to depth.<sensor>): the paper's.
     both = [

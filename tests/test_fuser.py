@@ -61,6 +61,8 @@ SimSequence = list[tuple[FloatArray, list[SensorFrame]]]
 
 RING4 = ring_rig(4)
 BLEND = FusionParams(mode=FusionMode.BLEND)
+# The paper's merged cloud, for the tests of a normal fitted to another sensor's depth.
+MERGED = NormalParams(cloud=NormalCloud.MERGED)
 RELAXED_KNEES_M = 0.03
 TURN_SECONDS, TURN_FPS = 2.0, 15.0  # half a turn at 90 deg/s, 30 frame sets
 
@@ -213,7 +215,7 @@ def _mean_error_and_discards(
     strict=False,
 )
 def test_merged_depth_normals_do_not_make_the_fusion_worse(punches_depth: SimSequence) -> None:
-    select = FusionParams(mode=FusionMode.SELECT)
+    select = FusionParams(mode=FusionMode.SELECT, normals=MERGED)
     with_depth, discards = _mean_error_and_discards(select, punches_depth, strip_depth=False)
     no_depth, _ = _mean_error_and_discards(select, punches_depth, strip_depth=True)
     assert with_depth <= no_depth + 0.0005
@@ -318,7 +320,7 @@ def test_a_joint_whose_every_candidate_is_discarded_takes_the_least_bad() -> Non
     states = frames[1].states.copy()
     states[head] = TrackingState.INFERRED  # k1's head is the less reliable one (R = 2)
     frames[1] = dataclasses.replace(frames[1], states=states)
-    s = Fuser(FusionParams(mode=FusionMode.SELECT)).step(frames)
+    s = Fuser(FusionParams(mode=FusionMode.SELECT, normals=MERGED)).step(frames)
     assert s.facing == ("k0", "k1")
     assert s.joint_flags[head] & JointFlag.ALL_DISCARDED
     assert not s.joint_flags[head] & JointFlag.NORMAL_FROM_SKELETON  # its normal was from depth
@@ -336,7 +338,7 @@ def test_a_discarded_candidate_gives_way_to_one_that_kept_its_joint() -> None:
     offset[J("Head"), 0] = 0.1
     frames = hand_built(rig=FRONT_PAIR_AND_BACK, offsets_m={1: offset})
     frames[2] = back_of_head_seen_by(frames[2], candidates_world(frames)[0, J("Head")])
-    s = Fuser().step(frames)
+    s = Fuser(FusionParams(normals=MERGED)).step(frames)
     assert s.source[J("Head")] == 1
     assert not s.joint_flags[J("Head")] & JointFlag.ALL_DISCARDED
     assert s.joint_flags[J("Head")] & JointFlag.NORMAL_FROM_SKELETON

@@ -128,8 +128,10 @@ class NormalParams:
 
     # Points in the plane fit (the paper's "nearest 20 points of the merged cloud").
     neighbours: int = 20
-    # Whose points: the merged cloud (the paper) or the candidate's own sensor only.
-    cloud: NormalCloud = NormalCloud.MERGED
+    # Whose points: the candidate's own sensor's only (computed in the capture process, the
+    # features of protocol 1.3) or the merged cloud of all sensors (the paper: the fusion
+    # then needs every depth image). Own measured as accurate (docs/fusion.md).
+    cloud: NormalCloud = NormalCloud.OWN
     # Side of the square window gathered around the joint's projection in each depth image.
     window_px: int = 7
     # O = 2 when the depth image at the projected joint is nearer than the joint by more
