@@ -5,8 +5,9 @@ compact ``frame.<sensor>``); ``"merged"`` (the paper) needs every sensor's depth
 fusion. Each variant draws, from one seeded Generator (reproducible), a built-in motion,
 3 to 8 sensors on a ring of radius 2.0-3.5 m turned by 0-360 deg, an actor offset of up to
 0.6 m from the ring's centre (the rig is shifted instead: the same geometry) and a simulator
-seed, as bench/robustness.py draws them. The take is simulated in memory (depth, no RGB:
-geometric facing) and fused by the fusion modes with both clouds, otherwise the defaults.
+seed (bench/robustness.py's ranges, without its real captures and placement check). The
+take is simulated in memory (depth, no RGB: geometric facing) and fused by the fusion modes
+with both clouds, otherwise the defaults.
 Prints per variant the mean per-joint error against the truth; then per mode the median
 and worst of own/merged and of own - merged.
 
