@@ -372,6 +372,11 @@ class SensorConfig:
     # n-th frame only (the frames between carry no skeleton).
     skeleton: SkeletonSource = SkeletonSource.DRIVER
     skeleton_every: int = 1
+    # The most depth.<name> / rgb.<name> images a second its capture sends while a recorder
+    # (--frames), viewer or calibrate subscribes (absent: every frame's; 0: never). The
+    # fusion worker subscribes to depth only with normals.cloud = "merged".
+    depth_rate_hz: float | None = None
+    rgb_rate_hz: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME_RE.fullmatch(self.name):
@@ -395,6 +400,10 @@ class SensorConfig:
                 self.registration.value,
             )
         self._check_skeleton()
+        for key in ("depth_rate_hz", "rgb_rate_hz"):
+            rate = getattr(self, key)
+            if rate is not None and not (math.isfinite(rate) and rate >= 0):
+                raise ParamError(key, "a rate in Hz >= 0 (0: never; absent: every frame)", rate)
 
     def _check_skeleton(self) -> None:
         every = self.skeleton_every

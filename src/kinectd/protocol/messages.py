@@ -33,6 +33,13 @@ from kinectd.fusion.types import (
 )
 from kinectd.geometry.camera import Intrinsics
 from kinectd.protocol.codec import Envelope, Part, ProtocolError, decode, encode, short_repr
+from kinectd.protocol.images import (
+    DepthMessage,
+    RgbMessage,
+    encode_image,
+    image_from_envelope,
+    is_image_topic,
+)
 from kinectd.skeleton.topologies import TOPOLOGIES
 
 FloatArray = npt.NDArray[np.float64]
@@ -660,7 +667,15 @@ def evaluation_from_envelope(env: Envelope) -> FrameSetEvaluation:
         raise ProtocolError(f"{env.topic}: bbox_error / ideal_bone_lengths_m not numbers") from exc
 
 
-Message = FrameMessage | CalibrationMessage | TruthMessage | SkeletonMessage | FrameSetEvaluation
+Message = (
+    FrameMessage
+    | CalibrationMessage
+    | TruthMessage
+    | SkeletonMessage
+    | FrameSetEvaluation
+    | DepthMessage
+    | RgbMessage
+)
 
 
 def message_from_envelope(env: Envelope) -> Message:
@@ -675,9 +690,11 @@ def message_from_envelope(env: Envelope) -> Message:
         return skeleton_from_envelope(env)
     if env.topic == EVAL_TOPIC:
         return evaluation_from_envelope(env)
+    if is_image_topic(env.topic):
+        return image_from_envelope(env)
     raise ProtocolError(
         f"topic {env.topic!r}: unknown "
-        f"(expected frame., calibration., truth., skeleton. or {EVAL_TOPIC})"
+        f"(expected frame., calibration., truth., skeleton., depth., rgb. or {EVAL_TOPIC})"
     )
 
 
@@ -690,4 +707,6 @@ def encode_message(msg: Message) -> list[bytes]:
         return encode_truth(msg)
     if isinstance(msg, SkeletonMessage):
         return encode_skeleton(msg)
+    if isinstance(msg, DepthMessage | RgbMessage):
+        return encode_image(msg)
     return encode_evaluation(msg)

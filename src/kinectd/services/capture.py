@@ -13,6 +13,14 @@ none, or an RGB-D tracker (``kinectd.tracking``, BlazePose) run here, in this lo
 ``skeleton_every``-th frame after registration; the frames between carry none
 (``skeleton_valid`` False), so no skeleton is ever older than its frame's stamps. The
 tracker's cost (median and p90 over the last ``tracker_window`` runs) goes into the status.
+
+Protocol 1.3, features at the edge: ``frame.<sensor>`` is compact (skeleton, calibration and
+the :class:`~kinectd.fusion.types.FrameFeatures` the capture computes from its own depth and
+RGB: normals, surface depths, body box, face search). The images go out on
+``depth.<sensor>`` / ``rgb.<sensor>`` (kinectd.protocol.images), before their frame, at
+most at the sensor's ``depth_rate_hz`` / ``rgb_rate_hz``, and only while some subscriber's
+subscription covers the topic (the socket is an XPUB that reports them): a capture that only
+the fusion worker listens to encodes and sends no image at all.
 """
 
 from __future__ import annotations
@@ -30,10 +38,18 @@ import numpy.typing as npt
 from kinectd.clock import Clock
 from kinectd.config import SkeletonSource
 from kinectd.drivers.base import Driver, DriverError, DriverFrame
-from kinectd.fusion.types import SensorCalibration
+from kinectd.fusion.types import FrameFeatures, SensorCalibration
 from kinectd.geometry.camera import transform_points
 from kinectd.geometry.registration import DepthRegistration
 from kinectd.protocol.codec import encode
+from kinectd.protocol.images import (
+    DepthMessage,
+    RgbMessage,
+    depth_topic,
+    encode_depth,
+    encode_rgb,
+    rgb_topic,
+)
 from kinectd.protocol.messages import (
     SKELETON_BLAZEPOSE,
     SKELETON_DRIVER,
@@ -47,7 +63,7 @@ from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.offsets import ClockOffsetEstimator
 from kinectd.systemd import Notifier
 from kinectd.tracking.tracker import RgbdSkeleton
-from kinectd.transport import Publisher, Transport
+from kinectd.transport import Publisher, Transport, XPublisher
 from kinectd.validation import ParamError
 
 log = logging.getLogger(__name__)
@@ -62,9 +78,59 @@ log = logging.getLogger(__name__)
 CAPTURE_HWM = 4
 
 
-def capture_publisher(transport: Transport, endpoint: str) -> Publisher:
-    """The capture process's PUB socket on ``endpoint`` (high-water mark CAPTURE_HWM)."""
-    return transport.publisher(endpoint, hwm=CAPTURE_HWM)
+def capture_publisher(transport: Transport, endpoint: str) -> XPublisher:
+    """The capture process's XPUB socket on ``endpoint`` (high-water mark CAPTURE_HWM): it
+    reports subscriptions, so that images go out only while someone wants them."""
+    return transport.xpublisher(endpoint, hwm=CAPTURE_HWM)
+
+
+class SubscriptionDemand:
+    """Which topics some subscriber wants, from an XPUB socket's (un)subscription events
+    (a prefix counted once per subscription; "" covers every topic)."""
+
+    def __init__(self) -> None:
+        self._counts: dict[bytes, int] = {}
+
+    def update(self, events: list[tuple[bool, bytes]]) -> None:
+        for subscribed, prefix in events:
+            count = self._counts.get(prefix, 0) + (1 if subscribed else -1)
+            if count > 0:
+                self._counts[prefix] = count
+            else:
+                self._counts.pop(prefix, None)
+
+    def wants(self, topic: str) -> bool:
+        encoded = topic.encode("ascii")
+        return any(encoded.startswith(prefix) for prefix in self._counts)
+
+
+class RateGate:
+    """Lets through at most ``rate_hz`` of a stream's stamps (None: all of them, 0: none).
+
+    A stamp passes when it is at most half a period early for the next due time, so a
+    stream at the gate's own rate passes whole despite jitter and a faster one is thinned
+    evenly; after a gap the schedule restarts at the next stamp.
+    """
+
+    def __init__(self, rate_hz: float | None) -> None:
+        if rate_hz is not None and not rate_hz >= 0:
+            raise ParamError("image rate", "a number of Hz >= 0 (0: never)", rate_hz)
+        self._period_ns = None if rate_hz is None or rate_hz == 0 else round(1e9 / rate_hz)
+        self._off = rate_hz == 0
+        self._due_ns: int | None = None
+
+    def admit(self, stamp_ns: int) -> bool:
+        if self._off:
+            return False
+        period = self._period_ns
+        if period is None:
+            return True
+        if self._due_ns is not None and stamp_ns + period // 2 < self._due_ns:
+            return False
+        self._due_ns = (
+            stamp_ns + period if self._due_ns is None else max(self._due_ns + period, stamp_ns)
+        )
+        return True
 
 
 @dataclass(frozen=True)
@@ -84,6 +150,10 @@ class CaptureParams:
     skeleton_every: int = 1
     # The status's tracker cost is over this many of the latest tracker runs.
     tracker_window: int = 300
+    # The most depth./rgb. images a second (None: every frame's, 0: none), sent only while
+    # a subscriber wants them (the sensor's depth_rate_hz / rgb_rate_hz).
+    depth_rate_hz: float | None = None
+    rgb_rate_hz: float | None = None
 
     def __post_init__(self) -> None:
         if self.skeleton_every < 1 or self.tracker_window < 1:
@@ -144,8 +214,37 @@ class TrackerStats:
         }
 
 
+class FeatureSource(Protocol):
+    """What the fusion needs from one frame's images (kinectd.fusion.edge.EdgeFeatures);
+    None when it cannot tell (no depth)."""
+
+    def compute(
+        self,
+        *,
+        joints_m: npt.NDArray[np.float32],
+        states: npt.NDArray[np.uint8],
+        skeleton_valid: bool,
+        calibration: SensorCalibration,
+        host_ts_ns: int,
+        depth_mm: npt.NDArray[np.uint16] | None,
+        rgb: npt.NDArray[np.uint8] | None,
+        player_index: npt.NDArray[np.uint8] | None,
+    ) -> FrameFeatures | None: ...
+
+
+@dataclass
+class ImageStats:
+    """Images published on depth./rgb. since start (frames whose images nobody wanted or
+    the rate held back are not counted)."""
+
+    depth: int = 0
+    rgb: int = 0
+
+
 @dataclass
 class CaptureStats:
+    images: ImageStats = field(default_factory=ImageStats)
+    features: int = 0  # frames published with a feature block
     frames: int = 0
     corrupted: int = 0
     driver_errors: int = 0
@@ -239,9 +338,12 @@ class CaptureService:
         notifier: Notifier | None = None,
         registration: DepthRegistration | None = None,
         tracker: RgbdTracker | None = None,
+        features: FeatureSource | None = None,
     ) -> None:
         """``tracker``: required with ``params.skeleton`` BLAZEPOSE (and only then), built
-        for :attr:`published_calibration`."""
+        for :attr:`published_calibration`. ``features``: computes each frame's feature block
+        (None: frames go out without one). A ``publisher`` that is an XPublisher sends
+        images only while subscribed; a plain one sends them at their rates regardless."""
         if (tracker is not None) != (params.skeleton is SkeletonSource.BLAZEPOSE):
             raise ValueError(
                 f"{sensor}: a tracker goes with skeleton = 'blazepose' and only with it "
@@ -267,6 +369,11 @@ class CaptureService:
         self._skeleton_source: bool | None = None  # unknown until a driver opened
         self._next_watchdog_ns = 0
         self._tracker = tracker
+        self._features = features
+        self._xpub = publisher if isinstance(publisher, XPublisher) else None
+        self._demand = SubscriptionDemand()
+        self._depth_gate = RateGate(params.depth_rate_hz)
+        self._rgb_gate = RateGate(params.rgb_rate_hz)
         self.stats = CaptureStats()
 
     def run(self, should_stop: Callable[[], bool]) -> None:
@@ -359,6 +466,7 @@ class CaptureService:
         if self._registration is not None:
             frame = register_frame(frame, self._registration, self.calibration)
         skeleton = self._skeleton(frame)
+        self._publish_images(frame, host_ns)
         message = FrameMessage(
             sensor=self.sensor,
             seq=self._seq,
@@ -370,16 +478,53 @@ class CaptureService:
             states=skeleton.states,
             calibration=self.published_calibration,
             skeleton_valid=skeleton.valid,
-            depth_mm=frame.depth_mm,
-            rgb=frame.rgb,
-            player_index=frame.player_index,
             skeleton_source=skeleton.source,
+            features=self._frame_features(frame, skeleton, host_ns),
         )
         self._publisher.send(encode_frame(message))
         self._seq += 1
         self.stats.frames += 1
         self._count_fps(host_ns)
         self._frame_flowed(host_ns)
+
+    def _frame_features(
+        self, frame: DriverFrame, skeleton: FrameSkeleton, host_ns: int
+    ) -> FrameFeatures | None:
+        if self._features is None:
+            return None
+        features = self._features.compute(
+            joints_m=skeleton.joints_m,
+            states=skeleton.states,
+            skeleton_valid=skeleton.valid,
+            calibration=self.published_calibration,
+            host_ts_ns=host_ns,
+            depth_mm=frame.depth_mm,
+            rgb=frame.rgb,
+            player_index=frame.player_index,
+        )
+        self.stats.features += features is not None
+        return features
+
+    def _wanted(self, topic: str) -> bool:
+        if self._xpub is None:
+            return True
+        self._demand.update(self._xpub.subscription_events())
+        return self._demand.wants(topic)
+
+    def _publish_images(self, frame: DriverFrame, host_ns: int) -> None:
+        """The frame's depth and RGB on their topics (before the frame: see the joiner),
+        each if it exists, is wanted and its rate allows."""
+        seq = self._seq
+        # The gate last: a frame nobody wanted does not use up the rate's slot.
+        depth_wanted = frame.depth_mm is not None and self._wanted(depth_topic(self.sensor))
+        if frame.depth_mm is not None and depth_wanted and self._depth_gate.admit(host_ns):
+            depth = DepthMessage(self.sensor, seq, host_ns, frame.depth_mm, frame.player_index)
+            self._publisher.send(encode_depth(depth))
+            self.stats.images.depth += 1
+        rgb_wanted = frame.rgb is not None and self._wanted(rgb_topic(self.sensor))
+        if frame.rgb is not None and rgb_wanted and self._rgb_gate.admit(host_ns):
+            self._publisher.send(encode_rgb(RgbMessage(self.sensor, seq, host_ns, frame.rgb)))
+            self.stats.images.rgb += 1
 
     def _skeleton(self, frame: DriverFrame) -> FrameSkeleton:
         mode = self._params.skeleton
@@ -441,6 +586,8 @@ class CaptureService:
             "skeleton": self._params.skeleton.value,
             "skeleton_every": self._params.skeleton_every,
             "tracker": s.tracker.header() if self._tracker is not None else None,
+            "images": {"depth": s.images.depth, "rgb": s.images.rgb},
+            "features": s.features,
         }
         self._publisher.send(encode(f"status.capture.{self.sensor}", header))
         problem = f", last error: {s.last_error}" if s.last_error else ""
