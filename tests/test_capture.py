@@ -18,6 +18,7 @@ from kinectd.drivers.base import Capabilities, Driver, DriverError, DriverFrame,
 from kinectd.drivers.replay import ReplayDriver
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 from kinectd.protocol.codec import decode
+from kinectd.protocol.joining import FrameJoiner
 from kinectd.protocol.messages import FrameMessage, frame_from_envelope
 from kinectd.recording.mcap_file import read_recording
 from kinectd.services.capture import CaptureService
@@ -52,22 +53,25 @@ def test_capture_publishes_every_frame_bit_exact_over_zeromq(
     recording: Path, transport: Transport, tmp_path: Path
 ) -> None:
     endpoint = f"ipc://{tmp_path}/k0.ipc"
-    pub = transport.xpublisher(endpoint, hwm=DEFAULT_HWM)
-    sub = transport.subscriber([endpoint], topics=["frame.", "status."])
-    wait_subscribed(pub, ["frame.", "status."])
+    pub = transport.xpublisher(endpoint, hwm=DEFAULT_HWM)  # the test reads after the run
+    sub = transport.subscriber([endpoint], topics=["frame.", "status.", "depth."])
     clock = ManualClock()
     service = CaptureService(
         "k0", CAL, lambda: ReplayDriver(recording, "k0", pacing=Pacing.FAST), pub, clock
     )
+    wait_until(lambda: service.wanted("depth.k0") and service.wanted("status.x"), "subscribed")
     service.run(should_stop=lambda: False)  # returns when the recording ends
-    frames, statuses = [], 0
+    frames, statuses, joiner = [], 0, FrameJoiner()
     for parts in received_until_end(pub, sub):
         if parts[0].startswith(b"status."):
             statuses += 1
             assert decode(parts).header["skeleton_source"] is True  # the recording has skeletons
             continue
-        frames.append(frame_from_envelope(decode(parts)))
+        frame = joiner.push(decode(parts))
+        if frame is not None:
+            frames.append(frame)
     expected = _recorded_depths(recording)
+    assert service.stats.images.depth == len(expected)  # subscribed: every frame's depth
     assert [f.seq for f in frames] == list(range(len(expected)))
     for got, depth in zip(frames, expected, strict=True):
         np.testing.assert_array_equal(got.depth_mm, depth)
@@ -201,7 +205,9 @@ def test_capture_process_publishes_the_sim_sensor_and_stops_on_sigterm(tmp_path:
         if proc.poll() is None:
             proc.kill()
     assert len(frames) == 5, stderr
-    assert all(f.sensor == "k1" and f.depth_mm is not None for f in frames)
+    # Compact frames: the capture's features instead of the images (nobody asked for them).
+    assert all(f.sensor == "k1" and f.features is not None for f in frames)
+    assert all(f.depth_mm is None and f.rgb is None for f in frames)
     assert [f.seq for f in frames] == sorted(f.seq for f in frames)
     assert proc.returncode == 0, stderr
 

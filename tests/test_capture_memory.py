@@ -1,6 +1,7 @@
 """A stalled subscriber on a capture endpoint pins at most a few frames in the capture
 process: the capture's PUB socket (capture_publisher, as ``kinectd capture`` makes it) queues
-CAPTURE_HWM messages for it and drops the rest. Real TCP on loopback, full-size frames.
+CAPTURE_HWM messages for it and drops the rest. Real TCP on loopback, full-size images (on
+depth.<sensor> / rgb.<sensor> since protocol 1.3, which this subscriber takes in too).
 
 bench/stalled_subscriber.py measures the RSS of a real ``kinectd capture`` process this way.
 """
@@ -67,7 +68,10 @@ def test_a_stalled_subscriber_pins_at_most_capture_hwm_frames(tmp_path: Path) ->
         # Never reads while the capture runs: its own queue (1) and kernel buffer (64 KiB)
         # hold next to nothing, so the frames pile up on the capture's side.
         stalled = transport.subscriber(
-            [endpoint], topics=["frame.", "probe."], hwm=1, kernel_buffer_bytes=65536
+            [endpoint],
+            topics=["frame.", "depth.", "rgb.", "probe."],
+            hwm=1,
+            kernel_buffer_bytes=65536,
         )
         deadline = time.monotonic() + 10.0
         while stalled.recv(timeout_s=0.05) is None:  # subscribed once a probe arrives
@@ -83,7 +87,7 @@ def test_a_stalled_subscriber_pins_at_most_capture_hwm_frames(tmp_path: Path) ->
         queued = []
         while (parts := stalled.recv(timeout_s=1.0)) is not None:
             envelope = decode(parts)
-            if envelope.topic.startswith("frame."):
+            if envelope.topic.startswith("depth."):  # the 0.6 MB messages that pin memory
                 queued.append(int(envelope.header["seq"]))
     finally:
         transport.close()

@@ -110,8 +110,14 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "--topic",
         action="append",
         default=None,
-        help="record only topics starting with this (repeatable; default everything), "
-        "e.g. --topic skeleton. --topic status. to leave the frames out",
+        help="record only topics starting with this (repeatable; default everything but "
+        "the images), e.g. --topic skeleton. --topic status. to leave the frames out",
+    )
+    rec.add_argument(
+        "--frames",
+        action="store_true",
+        help="also record the full images (depth.<sensor>, rgb.<sensor>, at the sensors' "
+        "depth_rate_hz / rgb_rate_hz); without it the compact frames only",
     )
     rec.add_argument(
         "--compression",
@@ -277,9 +283,15 @@ def _capture(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import SensorDriver, capture_endpoint
     from kinectd.drivers.base import DriverError
-    from kinectd.services.capture import CaptureParams, CaptureService, capture_publisher
+    from kinectd.services.capture import (
+        CaptureParams,
+        CaptureService,
+        capture_publisher,
+        edge_features,
+    )
     from kinectd.services.drivers import driver_factory, frame_geometry, skeleton_tracker
     from kinectd.systemd import Notifier, watchdog_interval_s
+    from kinectd.tracking.blazepose import TrackerUnavailableError
 
     if args.parent_pid is not None:
         from kinectd.services.supervisor import die_with_parent
@@ -311,7 +323,8 @@ def _capture(args: argparse.Namespace) -> int:
             epoch_ns=args.epoch_ns,
         )
         tracker = skeleton_tracker(sensor)  # before binding: a missing extra stops here
-    except DriverError as exc:
+        features = edge_features(cfg.fusion)  # the fusion's face detector, here
+    except (DriverError, TrackerUnavailableError) as exc:
         log.error("%s", exc)
         return 2
     transport = _transport(cfg, args.config)
@@ -326,6 +339,8 @@ def _capture(args: argparse.Namespace) -> int:
             serial=sensor.serial,
             skeleton=sensor.skeleton,
             skeleton_every=sensor.skeleton_every,
+            depth_rate_hz=sensor.depth_rate_hz,
+            rgb_rate_hz=sensor.rgb_rate_hz,
         )
         notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
         calibration, registration = frame_geometry(sensor)
@@ -339,6 +354,7 @@ def _capture(args: argparse.Namespace) -> int:
             notifier,
             registration,
             tracker,
+            features,
         )
         service.run(should_stop=stop.is_set)
         notifier.notify(stopping=1)
@@ -370,7 +386,7 @@ def _record_bus(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import capture_endpoint
     from kinectd.recording.mcap_file import Compression, RecordingWriter
-    from kinectd.services.record import CHUNK_SPAN_NS, Recorder
+    from kinectd.services.record import CHUNK_SPAN_NS, Recorder, record_topics
 
     cfg = _config(args.config)
     endpoints = args.endpoint or [
@@ -381,7 +397,7 @@ def _record_bus(args: argparse.Namespace) -> int:
     deadline = None if args.seconds is None else time.monotonic() + args.seconds
     transport = _transport(cfg, args.config)
     try:
-        subscriber = transport.subscriber(endpoints, topics=args.topic or [""])
+        subscriber = transport.subscriber(endpoints, topics=record_topics(args.topic, args.frames))
         with RecordingWriter(
             args.out,
             compression=Compression(args.compression),
@@ -412,6 +428,7 @@ def _fusion(args: argparse.Namespace) -> int:
         INBOX_HWM,
         FusionService,
         FusionServiceParams,
+        inbox_topics,
         matcher_params,
     )
     from kinectd.services.health import HealthParams
@@ -455,7 +472,7 @@ def _fusion(args: argparse.Namespace) -> int:
     notifier = Notifier(os.environ.get("NOTIFY_SOCKET"))
     try:
         endpoints = [capture_endpoint(cfg.sensors, i) for i in range(len(names))]
-        inbox = transport.subscriber(endpoints, topics=["frame."], hwm=INBOX_HWM)
+        inbox = transport.subscriber(endpoints, topics=inbox_topics(cfg.fusion), hwm=INBOX_HWM)
         outbox = transport.xpublisher(svc.skeleton_endpoint, hwm=svc.subscriber_hwm)
         control = transport.replier(svc.control_endpoint)
         _log_to_bus(outbox, "fusion")

@@ -1,5 +1,12 @@
 """``replay`` driver: one sensor's frames from a recording, at the recorded pace or at once,
-optionally looped (the default driver of tests and the demo)."""
+optionally looped (the default driver of tests and the demo).
+
+A recording of protocol 1.3 captures holds compact ``frame.<sensor>`` messages and, when
+recorded with ``kinectd record --frames``, the images on ``depth.<sensor>`` /
+``rgb.<sensor>``: they are joined back to their frames (kinectd.protocol.joining), so the
+replaying capture process recomputes the features from the same images. Older recordings
+carry the images inside the frames.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +19,9 @@ from kinectd.clock import Clock, SystemClock
 from kinectd.drivers.base import Capabilities, DriverError, DriverFrame, Pacing
 from kinectd.drivers.paced import Anchor, Lap, PacedDriver
 from kinectd.protocol.codec import ProtocolError, decode
-from kinectd.protocol.messages import FRAME_PREFIX, FrameMessage, frame_from_envelope, frame_topic
+from kinectd.protocol.images import depth_topic, rgb_topic
+from kinectd.protocol.joining import FrameJoiner
+from kinectd.protocol.messages import FRAME_PREFIX, FrameMessage, frame_topic
 from kinectd.recording.mcap_file import read_metadata, read_recording, summarize
 
 log = logging.getLogger(__name__)
@@ -49,6 +58,7 @@ class ReplayDriver(PacedDriver):
         plays, shared by the processes replaying its other sensors."""
         self._path = path
         self._topic = frame_topic(sensor)
+        self._topics = (self._topic, depth_topic(sensor), rgb_topic(sensor))
         self.bad_messages = 0
         first = self._first_frame()
         capabilities = Capabilities(
@@ -97,14 +107,21 @@ class ReplayDriver(PacedDriver):
         )
 
     def _messages(self) -> Iterator[tuple[int, FrameMessage]]:
-        for rec in read_recording(self._path, topics=[self._topic]):
-            if rec.topic != self._topic:
+        joiner = FrameJoiner(on_bad_image=self._bad)
+        for rec in read_recording(self._path, topics=self._topics):
+            if rec.topic not in self._topics:
                 continue  # "frame.k1" also prefixes "frame.k10"
             try:
-                yield rec.log_time_ns, frame_from_envelope(decode(rec.parts))
+                frame = joiner.push(decode(rec.parts))
             except ProtocolError as exc:
-                self.bad_messages += 1
-                log.warning("%s: dropped a bad %s message: %s", self._path, self._topic, exc)
+                self._bad(exc)
+                continue
+            if frame is not None:
+                yield rec.log_time_ns, frame
+
+    def _bad(self, exc: ProtocolError) -> None:
+        self.bad_messages += 1
+        log.warning("%s: dropped a bad message: %s", self._path, exc)
 
     def _lap(self, lap_number: int) -> Lap:
         for t_ns, msg in self._messages():

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections import OrderedDict
+from collections.abc import Callable
 
 from kinectd.protocol.codec import Envelope, ProtocolError
 from kinectd.protocol.images import (
@@ -61,10 +62,16 @@ def _check(frame: FrameMessage, image: ImageMessage, shape: tuple[int, ...]) -> 
 
 
 class FrameJoiner:
-    """Joins ``frame.*`` envelopes to the ``depth.*`` / ``rgb.*`` envelopes before them."""
+    """Joins ``frame.*`` envelopes to the ``depth.*`` / ``rgb.*`` envelopes before them.
 
-    def __init__(self) -> None:
+    ``on_bad_image`` gets the ProtocolError of an image that does not fit its frame (another
+    size than the frame's calibration): the image is dropped, the frame goes on without it.
+    Without one, such an error is raised from :meth:`join` (the frame is then lost too).
+    """
+
+    def __init__(self, on_bad_image: Callable[[ProtocolError], None] | None = None) -> None:
         self._pending: dict[str, OrderedDict[int, ImageMessage]] = {}
+        self._on_bad_image = on_bad_image
         self.joined = 0  # images that went into a frame
         self.unmatched = 0  # images forgotten without their frame (it was lost or dropped)
 
@@ -86,13 +93,22 @@ class FrameJoiner:
     def join(self, frame: FrameMessage) -> FrameMessage:
         depth = self._take(f"depth.{frame.sensor}", frame.seq)
         rgb = self._take(f"rgb.{frame.sensor}", frame.seq)
-        joined = with_images(
-            frame,
-            depth if isinstance(depth, DepthMessage) else None,
-            rgb if isinstance(rgb, RgbMessage) else None,
-        )
-        self.joined += (depth is not None) + (rgb is not None)
-        return joined
+        for image in (depth, rgb):
+            if image is None:
+                continue
+            try:
+                frame = with_images(
+                    frame,
+                    image if isinstance(image, DepthMessage) else None,
+                    image if isinstance(image, RgbMessage) else None,
+                )
+            except ProtocolError as exc:
+                if self._on_bad_image is None:
+                    raise
+                self._on_bad_image(exc)
+                continue
+            self.joined += 1
+        return frame
 
     def _take(self, topic: str, seq: int) -> ImageMessage | None:
         queue = self._pending.get(topic)

@@ -38,6 +38,8 @@ import numpy.typing as npt
 from kinectd.clock import Clock
 from kinectd.config import SkeletonSource
 from kinectd.drivers.base import Driver, DriverError, DriverFrame
+from kinectd.fusion.edge import EdgeFeatures, EdgeParams
+from kinectd.fusion.params import FusionParams
 from kinectd.fusion.types import FrameFeatures, SensorCalibration
 from kinectd.geometry.camera import transform_points
 from kinectd.geometry.registration import DepthRegistration
@@ -82,6 +84,15 @@ def capture_publisher(transport: Transport, endpoint: str) -> XPublisher:
     """The capture process's XPUB socket on ``endpoint`` (high-water mark CAPTURE_HWM): it
     reports subscriptions, so that images go out only while someone wants them."""
     return transport.xpublisher(endpoint, hwm=CAPTURE_HWM)
+
+
+def edge_features(fusion: FusionParams) -> EdgeFeatures:
+    """The capture's feature extraction for the fusion's parameters, with the face detector
+    the fusion worker would build (kinectd.services.face_detectors; None: facing is
+    geometric). Raises TrackerUnavailableError as build_face_detector does."""
+    from kinectd.services.face_detectors import build_face_detector  # noqa: PLC0415 (cv2)
+
+    return EdgeFeatures(EdgeParams.from_fusion(fusion), build_face_detector(fusion.facing))
 
 
 class SubscriptionDemand:
@@ -492,18 +503,26 @@ class CaptureService:
     ) -> FrameFeatures | None:
         if self._features is None:
             return None
-        features = self._features.compute(
-            joints_m=skeleton.joints_m,
-            states=skeleton.states,
-            skeleton_valid=skeleton.valid,
-            calibration=self.published_calibration,
-            host_ts_ns=host_ns,
-            depth_mm=frame.depth_mm,
-            rgb=frame.rgb,
-            player_index=frame.player_index,
-        )
+        try:
+            features = self._features.compute(
+                joints_m=skeleton.joints_m,
+                states=skeleton.states,
+                skeleton_valid=skeleton.valid,
+                calibration=self.published_calibration,
+                host_ts_ns=host_ns,
+                depth_mm=frame.depth_mm,
+                rgb=frame.rgb,
+                player_index=frame.player_index,
+            )
+        except ValueError as exc:  # the fusion computes what it can from a frame without
+            log.warning("%s: no features for frame %d: %s", self.sensor, self._seq, exc)
+            return None
         self.stats.features += features is not None
         return features
+
+    def wanted(self, topic: str) -> bool:
+        """Whether a subscriber wants ``topic`` now (always, on a plain PUB socket)."""
+        return self._wanted(topic)
 
     def _wanted(self, topic: str) -> bool:
         if self._xpub is None:

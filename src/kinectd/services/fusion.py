@@ -27,9 +27,11 @@ from typing import Any, Protocol
 from kinectd.clock import Clock
 from kinectd.config import SyncClock
 from kinectd.fusion.fuser import Fuser
-from kinectd.fusion.params import Weights
+from kinectd.fusion.params import FusionParams, NormalCloud, Weights
 from kinectd.fusion.types import SkeletonFlag, UnifiedSkeleton
 from kinectd.protocol.codec import ProtocolError, decode, encode
+from kinectd.protocol.images import DEPTH_PREFIX, image_from_envelope
+from kinectd.protocol.joining import FrameJoiner
 from kinectd.protocol.messages import (
     FRAME_PREFIX,
     TOPOLOGY_KINECT_V1,
@@ -72,6 +74,13 @@ _COUNTED_FLAGS = {
 INBOX_HWM = 30
 
 FUSE_COST_WINDOW = 900  # the last 30 s of skeletons at 30 Hz
+
+
+def inbox_topics(fusion: FusionParams) -> list[str]:
+    """What the worker subscribes to at the captures: the compact frames, and their depth
+    images only for the merged-cloud normals (the captures' features hold the rest)."""
+    merged = fusion.normals.cloud is NormalCloud.MERGED
+    return [FRAME_PREFIX, DEPTH_PREFIX] if merged else [FRAME_PREFIX]
 
 
 @dataclass(frozen=True)
@@ -170,6 +179,8 @@ class FusionService:
         self.inbox_messages = 0
         self.inbox_bytes = 0
         self._sources = SourceTracker()  # a second publisher of one sensor's frames
+        # depth.<sensor> images (subscribed for merged normals) wait here for their frame.
+        self._joiner = FrameJoiner(on_bad_image=self._bad)
         self.skeleton_counts: Counter[str] = Counter()
         self.sets_fused = 0
         self.sets_skipped = 0  # ready in a backlog behind newer sets: not fused
@@ -227,10 +238,13 @@ class FusionService:
     def _on_message(self, parts: list[memoryview]) -> None:
         self.inbox_messages += 1
         self.inbox_bytes += sum(part.nbytes for part in parts)
+        if parts and bytes(parts[0][: len(DEPTH_PREFIX)]) == DEPTH_PREFIX.encode():
+            self._on_image(parts)
+            return
         if not parts or bytes(parts[0][: len(FRAME_PREFIX)]) != FRAME_PREFIX.encode():
             return  # calibration.*, status.*: not the fusion's input
         try:
-            frame = frame_from_envelope(decode(parts))
+            frame = self._joiner.join(frame_from_envelope(decode(parts)))
         except ProtocolError as exc:
             self._bad(exc)
             return
@@ -250,6 +264,14 @@ class FusionService:
         stamp_ns = self._stamp_ns(frame, now_ns)
         self._ready += self._matcher.push(frame.sensor, stamp_ns, frame, self._sync_now_ns(now_ns))
         self._log_reanchor(frame.sensor)
+
+    def _on_image(self, parts: list[memoryview]) -> None:
+        try:
+            image = image_from_envelope(decode(parts))
+        except ProtocolError as exc:
+            self._bad(exc)
+            return
+        self._joiner.add_image(image)
 
     def _log_reanchor(self, sensor: str) -> None:
         """Say so (on ``log.fusion`` too) when the matcher followed a sensor's clock step."""

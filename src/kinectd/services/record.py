@@ -27,6 +27,7 @@ from typing import Final
 
 from kinectd.clock import Clock
 from kinectd.protocol.codec import ProtocolError, decode
+from kinectd.protocol.images import IMAGE_PREFIXES
 from kinectd.recording.mcap_file import RecordingError, RecordingWriter
 from kinectd.transport import Subscriber
 
@@ -39,6 +40,27 @@ CHUNK_SPAN_NS: Final = 500_000_000
 # ~3 ms per fsync of a skeleton-only stream, ~13 ms of two depth+RGB streams (bench/).
 FSYNC_INTERVAL_NS: Final = 1_000_000_000
 _STATUS_READ_BYTES: Final = 65536
+
+
+# What the bus says besides the images (depth.*, rgb.*): the topics a recorder without
+# --frames subscribes to. A subscription to "" would make every capture send its images.
+COMPACT_TOPICS: Final = (
+    "frame.",
+    "calibration.",
+    "truth.",
+    "skeleton.",
+    "status.",
+    "log.",
+    "eval.",
+)
+
+
+def record_topics(topics: Sequence[str] | None, frames: bool) -> list[str]:
+    """The recorder's subscriptions: ``topics`` (None: everything the bus says), with the
+    image topics only when ``frames`` (``kinectd record --frames``)."""
+    if topics:
+        return [*topics, *IMAGE_PREFIXES] if frames else list(topics)
+    return [*COMPACT_TOPICS, *IMAGE_PREFIXES] if frames else list(COMPACT_TOPICS)
 
 
 @dataclass
