@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from handshake import received, received_until_end, wait_subscribed, wait_until
+from handshake import received, received_until_end, wait_until
 from kinectd.clock import ManualClock
 from kinectd.config import Config
 from kinectd.drivers.base import Capabilities, Driver, DriverError, DriverFrame, Pacing

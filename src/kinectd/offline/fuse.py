@@ -57,6 +57,8 @@ from kinectd.geometry.rotations import joint_orientations
 from kinectd.offline.prefetch import Prefetch
 from kinectd.progress import Progress, Ticker
 from kinectd.protocol.codec import ProtocolError, decode
+from kinectd.protocol.images import IMAGE_PREFIXES
+from kinectd.protocol.joining import FrameJoiner
 from kinectd.protocol.messages import (
     FRAME_PREFIX,
     TRUTH_PREFIX,
@@ -69,7 +71,6 @@ from kinectd.protocol.messages import (
     encode_frame,
     encode_skeleton,
     encode_truth,
-    frame_from_envelope,
     truth_from_envelope,
 )
 from kinectd.recording.mcap_file import (
@@ -158,19 +159,28 @@ class _Inputs:
 
 
 def _frames(recording: Path, inputs: _Inputs, stats: ReadStats) -> Iterator[FrameMessage]:
-    """The recording's frames in order; truths are set aside as they pass."""
-    for rec in read_recording(recording, topics=[FRAME_PREFIX, TRUTH_PREFIX], stats=stats):
+    """The recording's frames in order, with their depth./rgb. images (record --frames)
+    joined back; truths are set aside as they pass."""
+
+    def bad(exc: ProtocolError) -> None:
+        inputs.bad += 1
+        log.warning("%s: dropped a bad message: %s", recording, exc)
+
+    joiner = FrameJoiner(on_bad_image=bad)
+    topics = [FRAME_PREFIX, TRUTH_PREFIX, *IMAGE_PREFIXES]
+    for rec in read_recording(recording, topics=topics, stats=stats):
         try:
             env = decode(rec.parts)
             if rec.topic.startswith(TRUTH_PREFIX):
                 truth = truth_from_envelope(env)
                 inputs.truths[(truth.sensor, truth.seq)] = truth
                 continue
-            frame = frame_from_envelope(env)
+            frame = joiner.push(env)
         except ProtocolError as exc:
-            inputs.bad += 1
-            log.warning("%s: dropped a bad message: %s", recording, exc)
+            bad(exc)
             continue
+        if frame is None:
+            continue  # an image, waiting for its frame
         inputs.frames_read += 1
         yield frame
 

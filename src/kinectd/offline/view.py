@@ -23,14 +23,13 @@ from pathlib import Path
 from kinectd.offline.fuse import matched_sets, sensor_names
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import (
-    FRAME_PREFIX,
     UNIFIED_TOPIC,
     FrameMessage,
     SkeletonMessage,
-    frame_from_envelope,
     skeleton_from_envelope,
 )
-from kinectd.recording.mcap_file import ReadStats, RecordingError, read_metadata, read_recording
+from kinectd.recording.frames import recorded_frames
+from kinectd.recording.mcap_file import RecordingError, read_metadata, read_recording
 from kinectd.validation import ParamError
 from kinectd.viewer.rerun_log import SceneLogger
 from kinectd.viewer.scene import FrameSetScene, SceneParams, frame_set_scene
@@ -102,12 +101,7 @@ def _frames(path: Path) -> dict[tuple[str, int], FrameMessage]:
 
 
 def _decoded_frames(path: Path) -> Iterator[FrameMessage]:
-    stats = ReadStats()
-    for rec in read_recording(path, topics=[FRAME_PREFIX], stats=stats):
-        try:
-            yield frame_from_envelope(decode(rec.parts))
-        except ProtocolError as exc:
-            log.warning("%s: dropped a bad message: %s", path, exc)
+    return recorded_frames(path)  # with the images of a record --frames recording
 
 
 def _image_source(request: ViewRequest, metadata: Mapping[str, str]) -> Path:

@@ -16,6 +16,7 @@ dispatch to it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -160,5 +161,5 @@ def image_from_envelope(env: Envelope) -> ImageMessage:
     raise ProtocolError(f"topic {env.topic!r}: expected depth.<sensor> or rgb.<sensor>")
 
 
-def decode_image(parts: list[Part]) -> ImageMessage:
+def decode_image(parts: Sequence[Part]) -> ImageMessage:
     return image_from_envelope(decode(parts))

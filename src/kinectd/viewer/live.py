@@ -17,12 +17,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from kinectd.protocol.codec import ProtocolError, decode
+from kinectd.protocol.images import IMAGE_PREFIXES
+from kinectd.protocol.joining import FrameJoiner
 from kinectd.protocol.messages import (
     FRAME_PREFIX,
     UNIFIED_TOPIC,
     FrameMessage,
     SkeletonMessage,
-    frame_from_envelope,
     skeleton_from_envelope,
 )
 from kinectd.transport import Subscriber
@@ -31,7 +32,9 @@ from kinectd.viewer.scene import SceneParams, frame_set_scene
 
 log = logging.getLogger(__name__)
 
-TOPICS = (FRAME_PREFIX, UNIFIED_TOPIC)
+# The images come on their own topics (protocol 1.3): subscribing makes the captures send
+# them (at their depth_rate_hz / rgb_rate_hz); they are joined to their frames here.
+TOPICS = (FRAME_PREFIX, UNIFIED_TOPIC, *IMAGE_PREFIXES)
 KEPT_FRAMES_PER_SENSOR = 30  # one second at 30 Hz: a skeleton comes well within that
 POLL_S = 0.2
 MAX_WAITING = 8  # skeletons waiting for their captures: ~0.25 s at 30 Hz
@@ -58,6 +61,7 @@ class LiveViewer:
     _kept: dict[str, OrderedDict[int, FrameMessage]] = field(default_factory=dict)
     _waiting: deque[SkeletonMessage] = field(default_factory=deque)
     _t0_ns: int | None = None
+    _joiner: FrameJoiner = field(default_factory=FrameJoiner)
 
     def on_frame(self, frame: FrameMessage) -> None:
         self.stats.frames += 1
@@ -109,8 +113,10 @@ class LiveViewer:
         """One message off the bus; a bad one is counted and dropped."""
         try:
             env = decode(parts)
-            if env.topic.startswith(FRAME_PREFIX):
-                self.on_frame(frame_from_envelope(env))
+            if env.topic.startswith((FRAME_PREFIX, *IMAGE_PREFIXES)):
+                frame = self._joiner.push(env)
+                if frame is not None:
+                    self.on_frame(frame)
             elif env.topic == UNIFIED_TOPIC:
                 self.on_skeleton(skeleton_from_envelope(env))
         except ProtocolError as exc:
