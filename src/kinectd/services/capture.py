@@ -71,13 +71,15 @@ from kinectd.validation import ParamError
 log = logging.getLogger(__name__)
 
 # The capture PUB socket's high-water mark, in messages per subscriber. A subscriber that
-# stalls pins this many messages in the capture process (a 640 x 480 depth + RGB frame is
-# ~1.5 MB: ~6 MB here, ~150 MB at ZeroMQ's usual 100) and then loses frames. The fusion
-# worker wants only the newest frames, and a subscriber that keeps reading (kinectd record)
-# buffers on its own side (its RCVHWM), so a short queue here loses nothing it would keep.
-# ZMQ_CONFLATE (keep only the newest message) would be ideal but does not work with
+# stalls pins this many messages in the capture process and then loses frames. A capture
+# sends up to three messages a frame (depth.<sensor> ~0.9 MB with the player index,
+# rgb.<sensor> ~0.9 MB, the compact frame.<sensor> ~10 KB) to a subscriber of all three
+# (kinectd record --frames): 12 messages are four frames, ~7 MB here (~150 MB at ZeroMQ's
+# usual 100). The fusion worker wants only the newest frames, and a subscriber that keeps
+# reading buffers on its own side (its RCVHWM), so a short queue here loses nothing it would
+# keep. ZMQ_CONFLATE (keep only the newest message) would be ideal but does not work with
 # multipart messages, which every kinectd message is.
-CAPTURE_HWM = 4
+CAPTURE_HWM = 12
 
 
 def capture_publisher(transport: Transport, endpoint: str) -> XPublisher:
