@@ -27,7 +27,7 @@ from typing import Any, Protocol
 from kinectd.clock import Clock
 from kinectd.config import SyncClock
 from kinectd.fusion.fuser import Fuser
-from kinectd.fusion.params import FusionParams, NormalCloud, Weights
+from kinectd.fusion.params import FusionParams, Weights, needs_depth_images
 from kinectd.fusion.types import SkeletonFlag, UnifiedSkeleton
 from kinectd.protocol.codec import ProtocolError, decode, encode
 from kinectd.protocol.images import DEPTH_PREFIX, image_from_envelope
@@ -79,8 +79,7 @@ FUSE_COST_WINDOW = 900  # the last 30 s of skeletons at 30 Hz
 def inbox_topics(fusion: FusionParams) -> list[str]:
     """What the worker subscribes to at the captures: the compact frames, and their depth
     images only for the merged-cloud normals (the captures' features hold the rest)."""
-    merged = fusion.normals.cloud is NormalCloud.MERGED
-    return [FRAME_PREFIX, DEPTH_PREFIX] if merged else [FRAME_PREFIX]
+    return [FRAME_PREFIX, DEPTH_PREFIX] if needs_depth_images(fusion) else [FRAME_PREFIX]
 
 
 @dataclass(frozen=True)
