@@ -35,6 +35,7 @@ import numpy as np
 from kinectd.client import Controller, Subscriber
 from kinectd.config import Config, ring_sensors
 from kinectd.config_dump import dump_config
+from kinectd.fusion.params import NormalCloud
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.recording.mcap_file import Compression
 from kinectd.services.run import replaying
@@ -62,7 +63,21 @@ def _cpu_s(pids: list[int]) -> float:
     return total / os.sysconf("SC_CLK_TCK")
 
 
-def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, float]:
+def _captures(pids: list[int]) -> list[int]:
+    """The capture processes among ``pids``."""
+    out = []
+    for pid in pids:
+        try:
+            if b"capture" in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"):
+                out.append(pid)
+        except OSError:
+            continue
+    return out
+
+
+def _measure(
+    n: int, folder: Path, take_s: float, seconds: float, cloud: NormalCloud | None = None
+) -> dict[str, float]:
     take = folder / f"take{n}.mcap"
     names = sensor_names(n)
     request = SimulateRequest(
@@ -75,9 +90,11 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         split_sensors=True,
     )
     run_simulate(request, Config())
-    cfg = replaying(
-        dataclasses.replace(Config(), sensors=ring_sensors(n)), folder, split_paths(take, names)
-    )
+    base = dataclasses.replace(Config(), sensors=ring_sensors(n))
+    if cloud is not None:  # --cloud: the fusion's normals (merged: it subscribes to depth)
+        normals = dataclasses.replace(base.fusion.normals, cloud=cloud)
+        base = dataclasses.replace(base, fusion=dataclasses.replace(base.fusion, normals=normals))
+    cfg = replaying(base, folder, split_paths(take, names))
     config_path = folder / f"rig{n}.toml"
     config_path.write_text(dump_config(cfg))
     run = subprocess.Popen(
@@ -93,7 +110,9 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
         pids = _tree(run.pid)
         control = Controller(cfg.service.control_endpoint, transport=transport)
         inbox0 = control.command("status")["status"]["inbox"]["bytes"]
+        captures = _captures(pids)
         cpu0, t0 = _cpu_s(pids), time.monotonic()
+        capture_cpu0 = _cpu_s(captures)
         latencies_ms: list[float] = []
         complete_ms: list[float] = []  # sets that every sensor completed
         end = t0 + seconds
@@ -106,6 +125,7 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
                     complete_ms.append(latencies_ms[-1])
         elapsed = time.monotonic() - t0
         cores = (_cpu_s(pids) - cpu0) / elapsed
+        capture_cores = (_cpu_s(captures) - capture_cpu0) / elapsed / max(len(captures), 1)
         status = control.command("status")
     finally:
         transport.close()
@@ -116,6 +136,7 @@ def _measure(n: int, folder: Path, take_s: float, seconds: float) -> dict[str, f
     return {
         "sensors": n,
         "cores": cores,
+        "capture_cores": capture_cores,  # per capture process
         "skeletons_per_s": len(lat) / elapsed,
         "latency_p50_ms": float(np.percentile(lat, 50)),
         "latency_p99_ms": float(np.percentile(lat, 99)),
@@ -136,12 +157,20 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--take-seconds", type=float, default=6.0)
     p.add_argument("--json", type=Path, metavar="OUT", help="also write the results as JSON")
+    p.add_argument(
+        "--cloud",
+        choices=[c.value for c in NormalCloud],
+        default=None,
+        help="the fusion's normals.cloud (default: the config's; merged: the fusion "
+        "subscribes to depth.<sensor>)",
+    )
     args = p.parse_args()
     print(f"{os.cpu_count()} cores; {args.seconds:g} s measured per rig after a warm-up")
     rigs = []
     with tempfile.TemporaryDirectory(prefix="kinectd-bench-") as tmp:
         for n in args.sensors:
-            r = _measure(n, Path(tmp), args.take_seconds, args.seconds)
+            cloud = None if args.cloud is None else NormalCloud(args.cloud)
+            r = _measure(n, Path(tmp), args.take_seconds, args.seconds, cloud)
             rigs.append(r)
             print(
                 f"{n} sensors: total CPU {r['cores']:.2f} cores, "
@@ -152,7 +181,8 @@ def main() -> int:
                 f"{r['fuse_p50_ms']:.1f} ms; frames arrive {r['arrival_ms']:.1f} ms after their "
                 "capture stamp), "
                 f"complete sets {100 * r['complete_share']:.0f} %, "
-                f"into the fusion worker {r['fusion_in_bytes_per_s'] / 1e6:.1f} MB/s"
+                f"into the fusion worker {r['fusion_in_bytes_per_s'] / 1e6:.2f} MB/s, "
+                f"{r['capture_cores']:.2f} cores per capture process"
             )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
