@@ -40,6 +40,8 @@ from kinectd.offline.fuse import sensor_names
 from kinectd.offline.prefetch import Prefetch
 from kinectd.progress import Progress, Ticker
 from kinectd.protocol.codec import Part, ProtocolError, decode
+from kinectd.protocol.images import image_from_envelope, is_image_topic
+from kinectd.protocol.joining import FrameJoiner
 from kinectd.protocol.messages import (
     FRAME_PREFIX,
     SKELETON_BLAZEPOSE,
@@ -207,11 +209,14 @@ def _metadata(request: TrackRequest, selected: Sequence[str]) -> dict[str, str]:
 
 
 def _retracked(
-    rec: RecordedMessage, tracker: _SensorTracker, recording: Path
+    rec: RecordedMessage, tracker: _SensorTracker, recording: Path, joiner: FrameJoiner
 ) -> list[bytes] | None:
-    """The frame with the tracker's skeleton (None: a frame that did not decode)."""
+    """The frame with the tracker's skeleton (None: a frame that did not decode). A 1.3
+    frame's images come from the depth./rgb. messages before it (``joiner``), and stay
+    there: the frame is written compact again."""
     try:
-        frame = frame_from_envelope(decode(rec.parts))
+        compact = frame_from_envelope(decode(rec.parts))
+        frame = joiner.join(compact)
     except ProtocolError as exc:
         log.warning("%s: dropped a bad frame message: %s", recording, exc)
         return None
@@ -219,6 +224,11 @@ def _retracked(
     return encode_frame(
         replace(
             frame,
+            depth_mm=compact.depth_mm,
+            rgb=compact.rgb,
+            player_index=compact.player_index,
+            # Computed at the old skeleton's joints: the fusion uses the images, if any.
+            features=None,
             joints_m=skeleton.joints_m,
             states=skeleton.states,
             skeleton_valid=skeleton.valid,
@@ -241,12 +251,18 @@ def _copy(
     topics = {FRAME_PREFIX + name: name for name in trackers}
     messages: Iterator[RecordedMessage] = read_recording(request.recording, stats=stats)
     # Reading (decompression, CRC, decoding: C code releasing the GIL) overlaps BlazePose.
+    joiner = FrameJoiner()  # the images of 1.3 recordings (record --frames)
     with Prefetch(messages) as prefetched:
         for rec in prefetched:
             parts: Sequence[Part] = rec.parts
+            if is_image_topic(rec.topic):
+                try:
+                    joiner.add_image(image_from_envelope(decode(parts)))
+                except ProtocolError as exc:
+                    log.warning("%s: a bad image message: %s", request.recording, exc)
             if rec.topic in topics:
                 ticker.add()
-                retracked = _retracked(rec, trackers[topics[rec.topic]], request.recording)
+                retracked = _retracked(rec, trackers[topics[rec.topic]], request.recording, joiner)
                 if retracked is None:
                     dropped += 1
                     continue
