@@ -204,10 +204,10 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
     from kinectd.config import load_config
     from kinectd.geometry.registration import DepthRegistration
     from kinectd.protocol.codec import decode
+    from kinectd.protocol.joining import FrameJoiner
     from kinectd.protocol.messages import (
         CalibrationMessage,
         FrameMessage,
-        frame_from_envelope,
         message_from_envelope,
     )
     from kinectd.transport import Transport
@@ -237,7 +237,9 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
     cfg = _fakenect_config(tmp_path, "software")
     endpoint = f"ipc://{tmp_path}/kin.ipc"
     transport = Transport()
-    sub = transport.subscriber([endpoint], topics=["frame.kin", "calibration.kin"])
+    # Since protocol 1.3 the images travel on their own topics, sent before their frame.
+    topics = ["frame.kin", "depth.kin", "rgb.kin", "calibration.kin"]
+    sub = transport.subscriber([endpoint], topics=topics)
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -259,12 +261,19 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
     try:
         frames: list[FrameMessage] = []
         calibrations: list[CalibrationMessage] = []
-        while len(frames) < n and (parts := sub.recv(timeout_s=5.0)) is not None:
-            message = message_from_envelope(decode(parts))
-            if isinstance(message, CalibrationMessage):
+        joiner = FrameJoiner()
+        # The first message may take long on a loaded machine (python, numpy and OpenCV
+        # start); the dump's frames then follow each other 0.3 s apart.
+        timeout_s = 120.0
+        while len(frames) < n and (parts := sub.recv(timeout_s=timeout_s)) is not None:
+            timeout_s = 5.0
+            env = decode(parts)
+            if env.topic.startswith("calibration."):
+                message = message_from_envelope(env)
+                assert isinstance(message, CalibrationMessage)
                 calibrations.append(message)
-            else:
-                frames.append(frame_from_envelope(decode(parts)))
+            elif (frame := joiner.push(env)) is not None:
+                frames.append(frame)
         _, stderr = proc.communicate(timeout=30)
     finally:
         transport.close()

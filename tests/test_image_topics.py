@@ -410,6 +410,34 @@ def test_replaying_a_new_recording_recomputes_the_recorded_features(
     assert first.rgb is not None
 
 
+def test_replaying_a_compact_recording_passes_its_recorded_features_on(
+    take: Path, transport: Transport, tmp_path: Path
+) -> None:
+    """A recording made without --frames holds the features but not the images: the
+    replaying capture sends the recorded features with the recorded skeleton, so the fusion
+    of a replay is that of the live session."""
+    from kinectd.recording.mcap_file import RecordingWriter
+
+    _, live = _run_capture(take, transport, tmp_path, ["frame."])
+    compact = tmp_path / "compact.mcap"
+    with RecordingWriter(compact) as writer:
+        for i, parts in enumerate(live):
+            writer.write(parts, 10**9 + i * 1000)
+    recorded = [decode_frame(m) for m in live]
+    first = next(iter(ReplayDriver(compact, "k0", pacing=Pacing.FAST)._messages()))[1]
+    assert first.depth_mm is None  # nothing to recompute the features from
+    _, replayed_parts = _run_capture(compact, transport, tmp_path, ["frame."])
+    replayed = [decode_frame(m) for m in replayed_parts]
+    assert len(replayed) == len(recorded) >= 29
+    for a, b in zip(recorded, replayed, strict=True):
+        assert a.features is not None
+        assert b.features is not None
+        np.testing.assert_array_equal(a.features.normals_sensor, b.features.normals_sensor)
+        np.testing.assert_array_equal(a.features.surface_depth_m, b.features.surface_depth_m)
+        assert a.features.face == b.features.face
+        np.testing.assert_array_equal(a.joints_m, b.joints_m)
+
+
 def test_sensor_config_takes_image_rates() -> None:
     cfg = SensorConfig("k0", SensorDriver.SIM, position_m=(0, 1, 2), target_m=(0, 1, 0))
     assert cfg.depth_rate_hz is None

@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from kinectd.errors import KinectdError
+from kinectd.fusion.types import FrameFeatures
 
 
 class Pacing(Enum):
@@ -46,7 +47,9 @@ class DriverFrame:
     ``device_ts_us`` is the sensor's own clock (uint32, wraps); ``frame_index`` its frame
     counter (skips lost frames). ``joints_m`` (J, 3) sensor frame and ``states`` (J,) uint8
     are None when the driver has no skeleton; ``depth_mm`` (H, W) uint16, ``rgb`` (H, W, 3)
-    uint8, ``player_index`` (H, W) uint8 are None when absent.
+    uint8, ``player_index`` (H, W) uint8 are None when absent. ``features``: what a replayed
+    recording's frame carried (a compact recording has the features but not the images they
+    were computed from); None from a live sensor.
     """
 
     device_ts_us: int
@@ -57,6 +60,7 @@ class DriverFrame:
     states: npt.NDArray[np.uint8] | None = None
     skeleton_valid: bool = False
     player_index: npt.NDArray[np.uint8] | None = None
+    features: FrameFeatures | None = None
 
 
 class Driver(Protocol):

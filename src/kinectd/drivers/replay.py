@@ -60,6 +60,7 @@ def driver_frame(msg: FrameMessage) -> DriverFrame:
         states=msg.states,
         skeleton_valid=msg.skeleton_valid,
         player_index=msg.player_index,
+        features=msg.features,
     )
 
 

@@ -509,6 +509,11 @@ class CaptureService:
     ) -> FrameFeatures | None:
         if self._features is None:
             return None
+        if frame.depth_mm is None and skeleton.source == SKELETON_DRIVER:
+            # A compact recording replayed: its features were computed from images it does
+            # not hold, for the very skeleton it replays (a tracker's new one gets none).
+            self.stats.features += frame.features is not None
+            return frame.features
         try:
             features = self._features.compute(
                 joints_m=skeleton.joints_m,
