@@ -214,3 +214,21 @@ def test_a_full_disk_ends_the_recording_and_status_names_the_file(
 def small_disk(tmp_path: Path) -> Iterator[Path]:
     with mounted_tmpfs(tmp_path / "disk") as mount:
         yield mount
+
+
+def test_record_start_with_frames_records_the_images_too(worker: Worker, tmp_path: Path) -> None:
+    out = tmp_path / "frames.mcap"
+    assert worker.command(f"record start {out} --frames")["recording"] == str(out)
+    _wait_for("the recorder's header on disk", lambda: _has_header(out))
+    [pid] = worker.recorder_pids()
+    argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    assert b"--frames" in argv  # kinectd record --frames: depth.<sensor> and rgb.<sensor>
+    assert worker.command("record stop")["recorded"] == str(out)
+    plain = tmp_path / "plain.mcap"
+    assert worker.command(f"record start {plain}")["recording"] == str(plain)
+    _wait_for("the recorder's header on disk", lambda: _has_header(plain))
+    [pid] = worker.recorder_pids()
+    assert b"--frames" not in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    assert worker.command("record stop")["recorded"] == str(plain)
+    with pytest.raises(ControlError, match=r"expected 'record start \[PATH\] \[--frames\]'"):
+        worker.command(f"record start {out} {plain}")

@@ -171,7 +171,7 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         "words",
         nargs="+",
         help="status | reset_bones | weights A B G | "
-        "record start [PATH] | record stop | time | help",
+        "record start [PATH] [--frames] | record stop | time | help",
     )
     ctl.add_argument("--endpoint", default=None, help="default: [service] control_endpoint")
     ctl.add_argument(

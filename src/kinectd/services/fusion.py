@@ -108,7 +108,8 @@ class RecordingControl(Protocol):
     @property
     def error(self) -> str | None: ...  # why the last recording ended without `record stop`
 
-    def start(self, path: str | None) -> str: ...  # the file it writes
+    # The file it writes; ``frames``: also the images (``kinectd record --frames``).
+    def start(self, path: str | None, *, frames: bool = False) -> str: ...
 
     def stop(self) -> str: ...  # the file it wrote
 
@@ -528,14 +529,14 @@ class FusionService:
     def _cmd_record(self, args: list[str]) -> dict[str, Any]:
         if self._recording is None:
             return _error("record: this fusion worker has no recorder")
-        if args[:1] == ["start"] and len(args) <= 2:
-            return {
-                "ok": True,
-                "recording": self._recording.start(args[1] if len(args) > 1 else None),
-            }
+        frames = "--frames" in args[1:]
+        rest = [a for a in args[1:] if a != "--frames"]
+        if args[:1] == ["start"] and len(rest) <= 1:
+            path = rest[0] if rest else None
+            return {"ok": True, "recording": self._recording.start(path, frames=frames)}
         if args == ["stop"]:
             return {"ok": True, "recorded": self._recording.stop()}
-        raise ValueError("expected 'record start [PATH]' or 'record stop'")
+        raise ValueError("expected 'record start [PATH] [--frames]' or 'record stop'")
 
     def _cmd_time(self, args: list[str]) -> dict[str, Any]:
         # Pupil-style time sync: a remote host compares these with its own clocks.
@@ -557,7 +558,10 @@ _COMMANDS: dict[str, Callable[[FusionService, list[str]], dict[str, Any]]] = {
     "time": FusionService._cmd_time,
     "help": FusionService._cmd_help,
 }
-_HELP = "commands: status, reset_bones, weights A B G, record start [PATH], record stop, time, help"
+_HELP = (
+    "commands: status, reset_bones, weights A B G, record start [PATH] [--frames], "
+    "record stop, time, help"
+)
 
 
 def status_line(status: dict[str, Any]) -> str:

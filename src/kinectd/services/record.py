@@ -159,7 +159,9 @@ class RecorderProcess:
             self._forget()
         return self._path
 
-    def start(self, path: str | None) -> str:
+    def start(self, path: str | None, *, frames: bool = False) -> str:
+        """Record to ``path`` (None: a new file named by the wall clock in the folder);
+        ``frames``: with the images too (``kinectd record --frames``)."""
         if self.active is not None:
             raise ValueError(f"already recording to {self._path}")
         if path is None:
@@ -169,7 +171,14 @@ class RecorderProcess:
         read_fd, write_fd = os.pipe()
         try:
             self._process = subprocess.Popen(
-                [*self._argv, "--out", path, "--status-fd", str(write_fd)],
+                [
+                    *self._argv,
+                    "--out",
+                    path,
+                    "--status-fd",
+                    str(write_fd),
+                    *(["--frames"] if frames else []),
+                ],
                 stdin=subprocess.DEVNULL,
                 pass_fds=(write_fd,),
             )
