@@ -37,5 +37,5 @@ def build_face_detector(params: FacingParams) -> FaceDetector | None:
         from kinectd.vision.faces import HaarFaceDetector  # noqa: PLC0415 (cv2 on demand)
 
         detector = HaarFaceDetector()
-    log.info("face detector: %s", params.face_detector.value)
+    log.debug("face detector: %s", params.face_detector.value)
     return detector
