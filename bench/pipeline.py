@@ -117,7 +117,12 @@ def _captures(pids: list[int]) -> list[int]:
 
 
 def _measure(
-    n: int, folder: Path, take_s: float, seconds: float, cloud: NormalCloud | None = None
+    n: int,
+    folder: Path,
+    take_s: float,
+    seconds: float,
+    cloud: NormalCloud | None = None,
+    compression: Compression = Compression.NONE,
 ) -> dict[str, Any]:
     take = folder / f"take{n}.mcap"
     names = sensor_names(n)
@@ -127,7 +132,7 @@ def _measure(
         seconds=take_s,
         sensors=n,
         seed=1,
-        compression=Compression.LZ4,
+        compression=compression,
         split_sensors=True,
     )
     run_simulate(request, Config())
@@ -212,13 +217,22 @@ def main() -> int:
         help="the fusion's normals.cloud (default: the config's; merged: the fusion "
         "subscribes to depth.<sensor>)",
     )
+    p.add_argument(
+        "--take-compression",
+        choices=[c.value for c in Compression],
+        default=Compression.NONE.value,
+        help="chunk compression of the replayed takes (default none: a replaying capture "
+        "stands in for a sensor, and a live driver decompresses nothing; lz4 was the "
+        "default until issue 16 and costs each capture ~30 %% of its CPU)",
+    )
     args = p.parse_args()
     print(f"{os.cpu_count()} cores; {args.seconds:g} s measured per rig after a warm-up")
     rigs = []
     with tempfile.TemporaryDirectory(prefix="kinectd-bench-") as tmp:
         for n in args.sensors:
             cloud = None if args.cloud is None else NormalCloud(args.cloud)
-            r = _measure(n, Path(tmp), args.take_seconds, args.seconds, cloud)
+            compression = Compression(args.take_compression)
+            r = _measure(n, Path(tmp), args.take_seconds, args.seconds, cloud, compression)
             rigs.append(r)
             print(
                 f"{n} sensors: total CPU {r['cores']:.2f} cores, "

@@ -12,6 +12,8 @@ Pure: numpy only.
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import Final
 
 import numpy as np
@@ -30,20 +32,47 @@ WIRE_RIGID_TOL: Final = 1e-4
 
 
 def pose_problem(matrix: npt.NDArray[np.float64], name: str = "world_from_sensor") -> str | None:
-    """Why the 4 x 4 ``matrix`` is no rigid pose of a sensor in the rig (None if it is one)."""
+    """Why the 4 x 4 ``matrix`` is no rigid pose of a sensor in the rig (None if it is one).
+
+    Runs for every frame the fusion worker receives, whose sensors' poses rarely change: the
+    verdicts of the last few hundred matrices are remembered (this was ~0.2 ms a frame with
+    numpy's ``allclose``). The tests are ``allclose``'s: ``|a - b| <= WIRE_RIGID_TOL + 1e-5 |b|``.
+    """
     m = np.asarray(matrix, dtype=np.float64)
-    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+    if m.shape != (4, 4):
         return f"{name} not a finite 4x4 matrix"
-    if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], atol=WIRE_RIGID_TOL):
-        return f"{name} last row not [0, 0, 0, 1]"
-    r = m[:3, :3]
-    if not np.allclose(r.T @ r, np.eye(3), atol=WIRE_RIGID_TOL):
-        return f"{name} not a rotation (scaled or sheared)"
-    if np.linalg.det(r) < 0.0:
-        return f"{name} mirrored (det -1)"
-    if float(np.linalg.norm(m[:3, 3])) > MAX_SENSOR_DISTANCE_M:
-        return f"{name} farther than {MAX_SENSOR_DISTANCE_M:g} m from the origin"
-    return None
+    problem = _pose_problem(m.tobytes())
+    return None if problem is None else f"{name} {problem}"
+
+
+@functools.lru_cache(maxsize=256)
+def _pose_problem(matrix_bytes: bytes) -> str | None:
+    rows: list[list[float]] = np.frombuffer(matrix_bytes, dtype=np.float64).reshape(4, 4).tolist()
+    r = [row[:3] for row in rows[:3]]
+    gram = [sum(r[k][i] * r[k][j] for k in range(3)) for i in range(3) for j in range(3)]
+    checks = (
+        (all(math.isfinite(x) for row in rows for x in row), "not a finite 4x4 matrix"),
+        (all(map(_close, rows[3], (0.0, 0.0, 0.0, 1.0))), "last row not [0, 0, 0, 1]"),
+        (all(map(_close, gram, np.eye(3).ravel().tolist())), "not a rotation (scaled or sheared)"),
+        (_det3(r) >= 0.0, "mirrored (det -1)"),
+        (
+            math.hypot(rows[0][3], rows[1][3], rows[2][3]) <= MAX_SENSOR_DISTANCE_M,
+            f"farther than {MAX_SENSOR_DISTANCE_M:g} m from the origin",
+        ),
+    )
+    return next((why for ok, why in checks if not ok), None)
+
+
+def _close(value: float, want: float) -> bool:
+    return abs(value - want) <= WIRE_RIGID_TOL + 1e-5 * abs(want)
+
+
+def _det3(r: list[list[float]]) -> float:
+    return (
+        r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+        - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+        + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0])
+    )
 
 
 def joints_problem(joints_m: npt.NDArray[np.floating]) -> str | None:
