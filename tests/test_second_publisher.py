@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from fusion_rig import Rig, make_rig, simulated_sets
+from fusion_rig import Rig, make_rig, set_time_ns, simulated_sets
 from kinectd.protocol.messages import FrameMessage, encode_frame
 from kinectd.protocol.sources import MAX_SEQ_GAP, SourceTracker
 from kinectd.transport import Transport
@@ -94,8 +94,11 @@ def test_a_second_publisher_of_k0_is_warned_about_once_and_counted(
             rig.serve_until(functools.partial(_k0_frames_above, rig, seen))
         for f in frames:
             genuine.send(encode_frame(dataclasses.replace(f, seq=500 + k)))
-        rig.clock.advance(0.06)
+        # Past the set's wait, and on the frames' time line (sets are 100 ms apart: a clock
+        # left behind would see later frames as stamped in the future and drop them).
+        rig.clock.advance((set_time_ns(k) + 60 * MS - rig.clock.monotonic_ns()) / 1e9)
         rig.serve_until(functools.partial(_fused_above, rig, before))
+    assert rig.service.sets_fused == n  # the spoofer costs no set
     status = rig.service.status()
     assert status["sensors"]["k0"]["frames"] == n + (n - 4)
     counted = status["second_publishers"]
