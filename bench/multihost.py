@@ -561,8 +561,19 @@ class BenchInterruptedError(Exception):
     """SIGTERM or SIGHUP: unwind through the finally blocks, as Ctrl-C does."""
 
 
+# The signals received. A signal that lands while Python runs a finaliser (logging's lock
+# release, say) has its exception printed and swallowed: the sampling loop raises it again.
+_INTERRUPTS: list[str] = []
+
+
 def _raise_interrupted(signum: int, _frame: FrameType | None) -> None:
-    raise BenchInterruptedError(signal.Signals(signum).name)
+    _INTERRUPTS.append(signal.Signals(signum).name)
+    raise BenchInterruptedError(_INTERRUPTS[-1])
+
+
+def _check_interrupted() -> None:
+    if _INTERRUPTS:
+        raise BenchInterruptedError(_INTERRUPTS[0])
 
 
 def run_rig(options: RunOptions, folder: Path) -> RunResult:
@@ -650,6 +661,7 @@ def _sample_until_done(
     samples: list[Sample] = []
     capture_pids = [c.pid for c in captures]
     for _ in range(max_samples):
+        _check_interrupted()
         samples.append(take_sample(star, fusion.pid, capture_pids))
         with contextlib.suppress(subprocess.TimeoutExpired):
             probe.process.wait(timeout=SAMPLE_PERIOD_S)
