@@ -59,12 +59,11 @@ from typing import Any
 from kinectd.client import Controller
 from kinectd.config import Config, SensorDriver, SyncClock, load_config, ring_sensors
 from kinectd.config_dump import dump_config
-from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import SkeletonMessage, skeleton_from_envelope
-from kinectd.recording.mcap_file import Compression
 from kinectd.services.supervisor import die_with_parent
 from kinectd.transport import CurveKeys, Subscriber, Transport, authorize_key, generate_keys
+from pipeline_probe import simulated_take  # bench/: the directory of this script
 
 PREFIX = "kdmh"  # every namespace made here is kdmh<pid>-f or kdmh<pid>-c<i>
 BENCH_NET = ipaddress.ip_network("198.18.0.0/15")
@@ -237,32 +236,6 @@ def _link(i: int, namespace: str) -> Link:
 
 
 # ----------------------------------------------------------------------------- the rig
-
-
-def simulated_take(
-    folder: Path, sensors: int, seconds: float, frames: FrameContent
-) -> dict[str, Path]:
-    """One lz4 file per sensor (made once per size, length and content in ``folder``)."""
-    take_dir = folder / f"multihost-walk_circle-{sensors}x{seconds:g}s-{frames.value}"
-    take = take_dir / "take.mcap"
-    paths = split_paths(take, [s.name for s in ring_sensors(sensors)])
-    done = take_dir / "complete"
-    if not done.exists():
-        take_dir.mkdir(parents=True, exist_ok=True)
-        request = SimulateRequest(
-            "builtin:walk_circle",
-            take,
-            seconds=seconds,
-            sensors=sensors,
-            seed=1,
-            with_rgb=frames is FrameContent.FULL,
-            with_depth=frames is not FrameContent.SKELETON,
-            compression=Compression.LZ4,
-            split_sensors=True,
-        )
-        run_simulate(request, Config())
-        done.write_text("")
-    return paths
 
 
 def write_keys(folder: Path) -> None:
@@ -578,7 +551,13 @@ def _check_interrupted() -> None:
 
 def run_rig(options: RunOptions, folder: Path) -> RunResult:
     """Build the star, run the rig, measure, tear everything down (whatever happens)."""
-    recordings = simulated_take(options.takes, options.hosts, options.take_s, options.frames)
+    recordings = simulated_take(
+        options.takes,
+        options.hosts,
+        options.take_s,
+        with_rgb=options.frames is FrameContent.FULL,
+        with_depth=options.frames is not FrameContent.SKELETON,
+    )
     star = Star(options.hosts, options.rate)
     processes: list[NsProcess] = []
     try:

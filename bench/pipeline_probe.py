@@ -71,10 +71,18 @@ TAKE_MOTION = "walk_circle"  # builtin:NAME
 TAKE_SEED = 1
 
 
-def simulated_take(folder: Path, sensors: int, seconds: float) -> dict[str, Path]:
-    """One lz4 file per sensor of a simulated take (made once per size and length in
-    ``folder``; ~1.5 min for 4 sensors x 10 s on a busy 2-core machine)."""
-    take_dir = folder / f"{TAKE_MOTION}-{sensors}x{seconds:g}s-seed{TAKE_SEED}"
+def simulated_take(
+    folder: Path,
+    sensors: int,
+    seconds: float,
+    *,
+    with_rgb: bool = True,
+    with_depth: bool = True,
+) -> dict[str, Path]:
+    """One lz4 file per sensor of a simulated take (made once per size, length and image
+    content in ``folder``; ~1.5 min for 4 sensors x 10 s on a busy 2-core machine)."""
+    images = ("-rgb" if with_rgb else "") + ("-depth" if with_depth else "")
+    take_dir = folder / f"{TAKE_MOTION}-{sensors}x{seconds:g}s-seed{TAKE_SEED}{images}"
     take = take_dir / "take.mcap"
     paths = split_paths(take, [s.name for s in ring_sensors(sensors)])
     done = take_dir / "complete"
@@ -86,6 +94,8 @@ def simulated_take(folder: Path, sensors: int, seconds: float) -> dict[str, Path
             seconds=seconds,
             sensors=sensors,
             seed=TAKE_SEED,
+            with_rgb=with_rgb,
+            with_depth=with_depth,
             compression=Compression.LZ4,
             split_sensors=True,
         )

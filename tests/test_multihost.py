@@ -22,6 +22,7 @@ BENCH = Path(__file__).resolve().parents[1] / "bench" / "multihost.py"
 
 
 def _load_bench() -> ModuleType:
+    sys.path.insert(0, str(BENCH.parent))  # its sibling pipeline_probe, as when run
     spec = importlib.util.spec_from_file_location("bench_multihost", BENCH)
     assert spec is not None
     assert spec.loader is not None
