@@ -237,8 +237,10 @@ def test_capture_process_plays_a_fakenect_dump_registered_in_software(tmp_path: 
     cfg = _fakenect_config(tmp_path, "software")
     endpoint = f"ipc://{tmp_path}/kin.ipc"
     transport = Transport()
-    # Since protocol 1.3 the images travel on their own topics, sent before their frame.
-    topics = ["frame.kin", "depth.kin", "rgb.kin", "calibration.kin"]
+    # Since protocol 1.3 the images travel on their own topics, sent before their frame. They
+    # are subscribed first: the capture learns subscriptions in order, so no frame it sends
+    # after seeing the frames' subscription lacks its images (CI once saw frame 0 without).
+    topics = ["depth.kin", "rgb.kin", "calibration.kin", "frame.kin"]
     sub = transport.subscriber([endpoint], topics=topics)
     proc = subprocess.Popen(
         [

@@ -273,7 +273,7 @@ def test_record_topics_leave_the_images_out_unless_frames() -> None:
     assert not any(t.startswith(("depth.", "rgb.")) for t in record_topics(None, False))
     assert list(COMPACT_TOPICS) == record_topics(None, False)
     assert {"depth.", "rgb."} <= set(record_topics(None, True))
-    assert record_topics(["skeleton."], True) == ["skeleton.", "depth.", "rgb."]
+    assert record_topics(["skeleton."], True) == ["depth.", "rgb.", "skeleton."]
     assert "" not in record_topics(None, False)  # "" would make every capture send images
 
 
@@ -516,7 +516,7 @@ def test_merged_fusion_of_compact_frames_and_depth_equals_that_of_full_frames(
 ) -> None:
     """The worker with merged normals subscribes to depth.* and joins it: compact frames
     (no features) + depth messages fuse to exactly the skeletons of old full frames."""
-    assert inbox_topics(_merged()) == ["frame.", "depth."]
+    assert inbox_topics(_merged()) == ["depth.", "frame."]
     full_service, full_pub, full_sub, full_clock = _fusion(transport, tmp_path, "full", _merged())
     full = [
         [[encode_frame(_stamped(f, k, i))] for i, f in enumerate(s)] for k, s in enumerate(sets)

@@ -80,8 +80,10 @@ FUSE_COST_WINDOW = 900  # the last 30 s of skeletons at 30 Hz
 
 def inbox_topics(fusion: FusionParams) -> list[str]:
     """What the worker subscribes to at the captures: the compact frames, and their depth
-    images only for the merged-cloud normals (the captures' features hold the rest)."""
-    return [FRAME_PREFIX, DEPTH_PREFIX] if needs_depth_images(fusion) else [FRAME_PREFIX]
+    images only for the merged-cloud normals (the captures' features hold the rest). Images
+    come first: a capture learns subscriptions in order, so once it sees the frames' it has
+    seen the images' too, and no first frame goes out without its image."""
+    return [DEPTH_PREFIX, FRAME_PREFIX] if needs_depth_images(fusion) else [FRAME_PREFIX]
 
 
 @dataclass(frozen=True)

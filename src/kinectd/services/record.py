@@ -57,10 +57,11 @@ COMPACT_TOPICS: Final = (
 
 def record_topics(topics: Sequence[str] | None, frames: bool) -> list[str]:
     """The recorder's subscriptions: ``topics`` (None: everything the bus says), with the
-    image topics only when ``frames`` (``kinectd record --frames``)."""
+    image topics only when ``frames`` (``kinectd record --frames``). The image topics come
+    first, so that a capture that sees the frames' subscription has seen theirs too."""
     if topics:
-        return [*topics, *IMAGE_PREFIXES] if frames else list(topics)
-    return [*COMPACT_TOPICS, *IMAGE_PREFIXES] if frames else list(COMPACT_TOPICS)
+        return [*IMAGE_PREFIXES, *topics] if frames else list(topics)
+    return [*IMAGE_PREFIXES, *COMPACT_TOPICS] if frames else list(COMPACT_TOPICS)
 
 
 @dataclass
