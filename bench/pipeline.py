@@ -89,6 +89,7 @@ class _Window:
     complete_ms: list[float] = field(default_factory=list)  # sets every sensor completed
     stage_rows: list[dict[str, int]] = field(default_factory=list)  # stamped skeletons' stages
     delivery_ns: list[int] = field(default_factory=list)  # its publication -> receipt here
+    frames_published: int = 0  # frame.<sensor> messages the captures sent in the window
 
     def add(self, m: SkeletonMessage | None) -> None:
         if m is None:
@@ -102,6 +103,15 @@ class _Window:
             self.delivery_ns.append(received_ns - m.stages.published_ns)
         if len(m.fused) == self.sensors:
             self.complete_ms.append(self.latencies_ms[-1])
+
+
+def _counter_deltas(before: dict[str, Any], after: dict[str, Any]) -> dict[str, int]:
+    """The matcher's counters (``status.fusion`` ``sync``) over the window."""
+    return {
+        k: v - before[k]
+        for k, v in after.items()
+        if isinstance(v, int) and not isinstance(v, bool) and k in before
+    }
 
 
 def _captures(pids: list[int]) -> list[int]:
@@ -123,6 +133,7 @@ def _measure(
     seconds: float,
     cloud: NormalCloud | None = None,
     compression: Compression = Compression.NONE,
+    sync_wait_ms: float | None = None,
 ) -> dict[str, Any]:
     take = folder / f"take{n}.mcap"
     names = sensor_names(n)
@@ -140,6 +151,9 @@ def _measure(
     if cloud is not None:  # --cloud: the fusion's normals (merged: it subscribes to depth)
         normals = dataclasses.replace(base.fusion.normals, cloud=cloud)
         base = dataclasses.replace(base, fusion=dataclasses.replace(base.fusion, normals=normals))
+    if sync_wait_ms is not None:
+        service = dataclasses.replace(base.service, sync_wait_ms=sync_wait_ms)
+        base = dataclasses.replace(base, service=service)
     cfg = replaying(base, folder, split_paths(take, names))
     config_path = folder / f"rig{n}.toml"
     config_path.write_text(dump_config(cfg))
@@ -150,6 +164,8 @@ def _measure(
     transport = Transport()
     try:
         sub = Subscriber(cfg.service.skeleton_endpoint, transport=transport)
+        # The frames the captures publish (compact, ~1.5 KB): what the matcher could have had.
+        published = transport.subscriber([s.endpoint for s in cfg.sensors], topics=["frame."])
         first_deadline = time.monotonic() + FIRST_SKELETON_S
         while sub.receive(timeout_s=0.1) is None:
             if time.monotonic() > first_deadline or run.poll() is not None:
@@ -160,15 +176,19 @@ def _measure(
         pids = _tree(run.pid)
         control = Controller(cfg.service.control_endpoint, transport=transport)
         # A loaded machine can take longer than the warm-up to start the fusion worker.
-        inbox0 = control.command("status", timeout_s=60.0)["status"]["inbox"]["bytes"]
+        status0 = control.command("status", timeout_s=60.0)["status"]
         while sub.receive(timeout_s=0.0) is not None:
             pass  # what queued meanwhile is not this window's
+        while published.recv(timeout_s=0.0) is not None:
+            pass
         captures = _captures(pids)
         cpu0, t0 = _cpu_s(pids), time.monotonic()
         capture_cpu0 = _cpu_s(captures)
         window = _Window(n)
         while time.monotonic() < t0 + seconds:
             window.add(sub.receive(timeout_s=0.1))
+            while published.recv(timeout_s=0.0) is not None:
+                window.frames_published += 1
         elapsed = time.monotonic() - t0
         cores = (_cpu_s(pids) - cpu0) / elapsed
         capture_cores = (_cpu_s(captures) - capture_cpu0) / elapsed / max(len(captures), 1)
@@ -186,9 +206,14 @@ def _measure(
         "skeletons_per_s": len(lat) / elapsed,
         "latency_p50_ms": _percentile(lat, 50),
         "latency_p99_ms": _percentile(lat, 99),
-        "complete_share": s["complete_sets"] / max(s["sets_fused"], 1),
-        # Between the two status replies, which bracket the window (each a few ms outside it).
-        "fusion_in_bytes_per_s": (s["inbox"]["bytes"] - inbox0) / elapsed,
+        # Between the two status replies, which bracket the window (each a few ms outside it):
+        # the counters since the worker started would count the sets of the start-up, when
+        # not every capture process publishes yet.
+        "complete_share": (s["complete_sets"] - status0["complete_sets"])
+        / max(s["sets_fused"] - status0["sets_fused"], 1),
+        "fusion_in_bytes_per_s": (s["inbox"]["bytes"] - status0["inbox"]["bytes"]) / elapsed,
+        "sync": _counter_deltas(status0["sync"], s["sync"]),
+        "frames_published": window.frames_published,
         "published_p50_ms": s["latency_ms"]["p50"],
         "fuse_p50_ms": s["fuse_ms"]["p50"],
         "arrival_ms": float(np.median([v["clock_offset_ms"] for v in s["sensors"].values()])),
@@ -211,6 +236,11 @@ def main() -> int:
     p.add_argument("--take-seconds", type=float, default=6.0)
     p.add_argument("--json", type=Path, metavar="OUT", help="also write the results as JSON")
     p.add_argument(
+        "--sync-wait-ms",
+        type=float,
+        help="[service] sync_wait_ms for the fusion worker (default: the config's)",
+    )
+    p.add_argument(
         "--cloud",
         choices=[c.value for c in NormalCloud],
         default=None,
@@ -232,7 +262,9 @@ def main() -> int:
         for n in args.sensors:
             cloud = None if args.cloud is None else NormalCloud(args.cloud)
             compression = Compression(args.take_compression)
-            r = _measure(n, Path(tmp), args.take_seconds, args.seconds, cloud, compression)
+            r = _measure(
+                n, Path(tmp), args.take_seconds, args.seconds, cloud, compression, args.sync_wait_ms
+            )
             rigs.append(r)
             print(
                 f"{n} sensors: total CPU {r['cores']:.2f} cores, "
@@ -247,6 +279,13 @@ def main() -> int:
                 f"{r['capture_cores']:.2f} cores per capture process"
             )
             print(_stages_line(r["stages_ms"]))
+            matched = r["sync"].get("frames_matched", 0)
+            print(
+                f"  the matcher grouped {matched} of the {r['frames_published']} frames the "
+                f"captures published ({100 * matched / max(r['frames_published'], 1):.1f} %; "
+                f"the take itself lacks ~1.5 % of each sensor's frames, as a Kinect drops "
+                f"them); its counters: {r['sync']}"
+            )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(json_report(rigs), indent=2) + "\n")
@@ -277,7 +316,8 @@ def json_report(rigs: list[dict[str, Any]]) -> dict[str, Any]:
     fused sets holding every sensor, 0..1) and ``fusion_in_bytes_per_s`` (what the fusion
     worker's inbox received). Scripts outside the project read these keys: keep them.
     ``stages_ms``: the median of each stage, ``end_to_end`` and ``delivery`` in ms, and how
-    many ``skeletons`` had stage stamps."""
+    many ``skeletons`` had stage stamps. ``sync``: the matcher's counters over the window
+    (``status.fusion`` ``sync``: frames matched, dropped by reason, sets skipped)."""
     return {
         "cores": os.cpu_count(),
         "rigs": [
@@ -290,6 +330,8 @@ def json_report(rigs: list[dict[str, Any]]) -> dict[str, Any]:
                 "complete_sets": round(r["complete_share"], 4),
                 "fusion_in_bytes_per_s": round(r["fusion_in_bytes_per_s"]),
                 "stages_ms": r["stages_ms"],
+                "sync": r["sync"],
+                "frames_published": r["frames_published"],
             }
             for r in rigs
         ],

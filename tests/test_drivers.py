@@ -239,3 +239,44 @@ def test_looped_sensors_with_a_shared_lap_length_stay_together_lap_after_lap() -
     assert short[1][1] - short[0][1] == 300  # 299 delivered + the one lost at the seam
     drifting = _lap_starts(299, None, laps=40)
     assert drifting[-1][0] == whole[-1][0] - 39 * PERIOD_NS  # unshared: 1.3 s off by lap 40
+
+
+# A take of 90 periods; one of 89.75 (a simulated take's length in seconds); none (its own
+# span in device time).
+@pytest.mark.parametrize("lap_ns", [90 * PERIOD_NS, round(89.75 * PERIOD_NS), None])
+def test_a_looped_stream_keeps_each_frames_device_to_host_offset_lap_after_lap(
+    lap_ns: int | None,
+) -> None:
+    """Host stamps jitter (USB latency) around a steady device clock. Looped, every lap's
+    frames keep the offset between their played time and their device stamp that they were
+    recorded with, and a lap is a whole number of periods: the capture's clock-offset median
+    then stays put, and so does the sensor's phase at the fusion's matcher (a walk of a few
+    ms a lap made it drop frames)."""
+    rng = np.random.default_rng(7)
+    jitter_ns = rng.integers(0, 3_000_000, 90)  # 0-3 ms, seam frames included
+    clock = ManualClock(start_ns=10**12)
+    epoch_ns = clock.monotonic_ns()
+    stream = PacedStream(
+        lambda lap: (
+            (
+                k * PERIOD_NS + int(jitter_ns[k]),
+                DriverFrame(device_ts_us=round(k * PERIOD_NS / 1000), frame_index=k),
+            )
+            for k in range(90)
+        ),
+        pacing=Pacing.REALTIME,
+        loop=True,
+        clock=clock,
+        anchor=Anchor(epoch_ns=epoch_ns, origin_ns=0, lap_ns=lap_ns),
+    )
+    offsets_ns, device_us = [], []
+    for _ in range(5 * 90):
+        frame = stream.read(timeout_s=1.0)
+        assert frame is not None
+        offsets_ns.append(clock.monotonic_ns() - epoch_ns - frame.device_ts_us * 1000)
+        device_us.append(frame.device_ts_us)
+    laps = np.array(offsets_ns, dtype=np.int64).reshape(5, 90)
+    # Lap after lap the same offsets, up to the device clock's microsecond.
+    assert np.abs(laps - laps[0]).max() <= 1000, np.abs(laps - laps[0]).max(axis=1)
+    steps_us = np.diff(device_us)  # whole periods at the seams too, never a jump back
+    assert np.all(np.abs(steps_us - 33_333) <= 2), steps_us[np.abs(steps_us - 33_333) > 2]

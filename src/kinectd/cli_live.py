@@ -287,7 +287,13 @@ def _exits_on_bind_error(
 
 def _run(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
-    from kinectd.services.run import RunOptions, missing_extras, pipeline_children
+    from kinectd.services.run import (
+        RunOptions,
+        missing_extras,
+        pipeline_children,
+        replay_paths,
+        session_timing,
+    )
     from kinectd.services.supervisor import Supervisor
 
     dumps: dict[str, Path] = {}
@@ -300,6 +306,11 @@ def _run(args: argparse.Namespace) -> int:
     # Every replayed or simulated sensor starts its take at the same instant, once all
     # children have had time to start.
     epoch_ns = time.monotonic_ns() + round(RUN_START_DELAY_S * 1e9)
+    cfg = _config(args.config)
+    base = args.config.parent if args.config is not None else Path.cwd()
+    origin_ns, lap_ns = (
+        session_timing(replay_paths(cfg, base)) if args.recording is None else (None, None)
+    )
     options = RunOptions(
         args.config,
         args.recording,
@@ -308,8 +319,9 @@ def _run(args: argparse.Namespace) -> int:
         dumps,
         fusion=not args.no_fusion,
         epoch_ns=None if args.fast else epoch_ns,
+        origin_ns=origin_ns,
+        lap_ns=lap_ns,
     )
-    cfg = _config(args.config)
     missing = missing_extras(cfg, fusion=options.fusion)
     for problem in missing:
         log.error("run: %s", problem)

@@ -85,6 +85,8 @@ class PacedStream:
         self._device_shift_us = 0
         self._last: tuple[int, DriverFrame] | None = None
         self._first_source_ns: int | None = None  # lap 0's first item's time
+        self._first_device_us: int | None = None  # and its device stamp
+        self._lap_ns: int | None = None  # a lap's length, whole periods (from the first seam)
         self.finished = False
 
     def close(self) -> None:
@@ -131,17 +133,32 @@ class PacedStream:
         return self._shifted(*item)
 
     def _lap_start_ns(self, last_ns: int) -> int:
-        """Where the next lap's first item goes on the stream's time line."""
+        """Where the next lap's first item goes on the stream's time line: a whole number of
+        frame periods after the first lap's start, so that a looped sensor keeps its phase
+        (the fusion's matcher groups sensors by phase). The lap is the anchor's (the take's
+        length, shared by the sensors of a take) or this stream's first lap in device time
+        plus one period (its host stamps jitter)."""
         after_last_ns = last_ns + self._period_ns
-        lap_ns = None if self._anchor is None else self._anchor.lap_ns
-        if lap_ns is None or self._first_source_ns is None:
+        if self._first_source_ns is None:
             return after_last_ns
+        if self._lap_ns is None:
+            self._lap_ns = self._lap_periods(after_last_ns) * self._period_ns
         # Never before the previous lap's end (a lap_ns shorter than what was recorded).
-        return max(self._first_source_ns + self._lap_number * lap_ns, after_last_ns)
+        return max(self._first_source_ns + self._lap_number * self._lap_ns, after_last_ns)
+
+    def _lap_periods(self, after_last_ns: int) -> int:
+        lap_ns = None if self._anchor is None else self._anchor.lap_ns
+        if lap_ns is not None:
+            return -(-lap_ns // self._period_ns)  # the take's length, rounded up
+        if self._last is not None and self._first_device_us is not None:
+            span_us = (self._last[1].device_ts_us - self._first_device_us) % _DEVICE_WRAP
+            return round(span_us * 1000 / self._period_ns) + 1
+        return -(-(after_last_ns - (self._first_source_ns or 0)) // self._period_ns)
 
     def _shifted(self, t_ns: int, frame: DriverFrame) -> tuple[int, DriverFrame]:
         if self._first_source_ns is None:
             self._first_source_ns = t_ns
+            self._first_device_us = frame.device_ts_us
         if self._lap_base is not None and self._last is not None:
             # First item of a new lap: continue the time line, counter and device clock (a
             # gap to a shared lap start counts as the frames a sensor would have lost).
@@ -151,7 +168,12 @@ class PacedStream:
             self._index_shift = (
                 last.frame_index + max(1, round(gap_ns / self._period_ns)) - frame.frame_index
             )
-            self._device_shift_us = last.device_ts_us + gap_ns // 1000 - frame.device_ts_us
+            # The device clock moves with the played time line, so each frame keeps the
+            # offset between its device and host stamps that it was recorded with. Bridging
+            # the seam from the last frame instead took that frame's and this one's host
+            # jitter into the device clock: its offset walked by milliseconds a lap, and the
+            # fusion's matcher dropped frames as out of tolerance.
+            self._device_shift_us = self._shift_ns // 1000
             self._lap_base = None
         shifted_ns = t_ns + self._shift_ns
         if self._t0_ns is None:

@@ -10,12 +10,14 @@ spans overlapping (files recorded at different times on one host do not).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from kinectd.protocol.messages import FRAME_PREFIX
 from kinectd.recording.mcap_file import RecordingError, RecordingSummary, summarize
+from kinectd.sync.matcher import DEFAULT_FRAME_PERIOD_NS
 
 # Metadata that names the take (kinectd simulate writes them); files stating different values
 # are different takes.
@@ -111,3 +113,24 @@ def session_origin_ns(files: Sequence[SessionFile]) -> int:
     if not starts:
         raise RecordingError("no frame.<sensor> messages in any recording")
     return min(starts)
+
+
+def session_lap_ns(files: Sequence[SessionFile]) -> int:
+    """A lap of the session: the take's ``seconds`` when every file states the same, else
+    its frames' span plus one frame period."""
+    seconds = {f.metadata.get("seconds") for f in files}
+    if len(seconds) == 1:
+        value = _positive_float(seconds.pop())
+        if value is not None:
+            return round(value * 1e9)
+    starts = [f.start_ns for f in files if f.start_ns is not None]
+    ends = [f.end_ns for f in files if f.end_ns is not None]
+    return max(ends) - min(starts) + DEFAULT_FRAME_PERIOD_NS
+
+
+def _positive_float(text: str | None) -> float | None:
+    try:
+        value = float(text) if text is not None else None
+    except ValueError:
+        return None
+    return value if value is not None and math.isfinite(value) and value > 0 else None

@@ -52,9 +52,9 @@ from kinectd.protocol.messages import (
 from kinectd.recording.mcap_file import RecordedMessage, RecordingError, read_recording
 from kinectd.recording.session import (
     SessionError,
-    SessionFile,
     read_session_file,
     sensor_files,
+    session_lap_ns,
     session_origin_ns,
 )
 from kinectd.services.run import replaying
@@ -97,27 +97,6 @@ def plan_replay(paths: Sequence[Path]) -> ReplayPlan:
     recordings = sensor_files(files)
     calibrations = {s: _recorded_calibration(p, s) for s, p in recordings.items()}
     return ReplayPlan(recordings, calibrations, session_origin_ns(files), session_lap_ns(files))
-
-
-def session_lap_ns(files: Sequence[SessionFile]) -> int:
-    """A lap of the session: the take's ``seconds`` when every file states the same, else
-    its frames' span plus one frame period."""
-    seconds = {f.metadata.get("seconds") for f in files}
-    if len(seconds) == 1:
-        value = _positive_float(seconds.pop())
-        if value is not None:
-            return round(value * 1e9)
-    starts = [f.start_ns for f in files if f.start_ns is not None]
-    ends = [f.end_ns for f in files if f.end_ns is not None]
-    return max(ends) - min(starts) + FRAME_PERIOD_NS
-
-
-def _positive_float(text: str | None) -> float | None:
-    try:
-        value = float(text) if text is not None else None
-    except ValueError:
-        return None
-    return value if value is not None and math.isfinite(value) and value > 0 else None
 
 
 def _recorded_calibration(path: Path, sensor: str) -> SensorCalibration:

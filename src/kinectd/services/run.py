@@ -10,12 +10,18 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from kinectd.config import Config, SensorDriver, SkeletonSource
 from kinectd.fusion.params import FaceDetectorKind, FacingDetector, FacingParams
+from kinectd.recording.session import (
+    read_session_file,
+    session_lap_ns,
+    session_origin_ns,
+    session_problems,
+)
 from kinectd.services.supervisor import ChildSpec
 from kinectd.validation import ParamError
 
@@ -34,6 +40,29 @@ class RunOptions:
     rate: float = 1.0
     origin_ns: int | None = None
     lap_ns: int | None = None
+
+
+def session_timing(paths: Sequence[Path]) -> tuple[int | None, int | None]:
+    """The shared (origin_ns, lap_ns) of the replay sensors' recordings ``paths`` when they
+    are several files of one session (a take split per sensor): each file's first frame
+    played at the epoch would lose the sensors' recorded phases. (None, None) otherwise: one
+    file, or files that are not one session (each then plays from its own first frame).
+    RecordingError naming a missing file."""
+    unique = sorted(set(paths))
+    if len(unique) < 2:
+        return None, None
+    files = [read_session_file(p) for p in unique]
+    if not all(f.sensors for f in files) or session_problems(files):
+        return None, None
+    return session_origin_ns(files), session_lap_ns(files)
+
+
+def replay_paths(cfg: Config, base: Path) -> list[Path]:
+    """The recordings of ``cfg``'s replay sensors (relative ones under ``base``, the config
+    file's folder, as the capture processes read them)."""
+    return [
+        base / s.recording for s in cfg.sensors if s.driver is SensorDriver.REPLAY and s.recording
+    ]
 
 
 def missing_extras(cfg: Config, *, fusion: bool = True) -> list[str]:
