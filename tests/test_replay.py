@@ -368,3 +368,29 @@ def test_a_single_pass_through_the_fusion_ends_by_itself(
     assert "capture.k1: finished (exit code 0)" in text
     assert "fusion: stopped (exit code 0)" in text
     assert not list(tmp_path.glob(".cfg.replay-*.toml"))  # the pipeline's config is removed
+
+
+def test_kinectd_run_plays_a_split_session_on_one_time_line(
+    take: dict[str, Path], tmp_path: Path
+) -> None:
+    """``kinectd run`` with each sensor replaying its own file of one take: the captures get
+    the session's origin and lap (each file's own first frame at the epoch would put both
+    sensors' first frames at one instant, losing their recorded phases). One file, or files
+    of different takes, keep each file's own time line."""
+    from kinectd.recording.session import read_session_file, session_lap_ns
+    from kinectd.services.run import session_timing
+
+    files = [read_session_file(take[s]) for s in ("k0", "k1")]
+    starts = [f.start_ns for f in files]
+    assert starts[0] != starts[1]  # the sensors' phases differ
+    origin_ns, lap_ns = session_timing([take["k0"], take["k1"]])
+    assert origin_ns == min(s for s in starts if s is not None)
+    assert lap_ns == session_lap_ns(files) == 1_491_667_000  # the take's `seconds`
+    assert session_timing([take["k0"]]) == (None, None)
+    assert session_timing([take["k0"], take["k0"]]) == (None, None)  # one file for both
+    other = tmp_path / "other.mcap"
+    run_simulate(
+        SimulateRequest("builtin:walk_circle", other, seconds=0.5, sensors=2, seed=4), Config()
+    )
+    # Another take (its seed differs): not one session, each file on its own time line.
+    assert session_timing([take["k0"], other]) == (None, None)
