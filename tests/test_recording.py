@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import struct
 import subprocess
 import sys
@@ -29,6 +30,7 @@ from kinectd.protocol.messages import (
     truth_from_envelope,
 )
 from kinectd.recording import (
+    CheckedChunks,
     Compression,
     ReadStats,
     RecordedMessage,
@@ -555,3 +557,51 @@ def test_payload_helpers_are_what_the_file_holds(tmp_path: Path) -> None:
         [(_, _, message)] = list(make_reader(f).iter_messages())
     assert message.data == join_payload(parts)
     assert next(read_recording(path)).parts == parts
+
+
+def test_a_reread_spares_the_crcs_that_passed_and_still_skips_a_damaged_chunk(
+    tmp_path: Path,
+) -> None:
+    """``checked`` (a looped replay's): the first read remembers every chunk whose CRC
+    passed; a read of the unchanged file gives the same messages; a damaged chunk is never
+    remembered, so it is skipped every time; a rewritten file is checked afresh."""
+    messages = _session(30)
+    path = tmp_path / "loop.mcap"
+    _write(path, messages, compression=Compression.NONE, chunk_size_bytes=4096)
+    chunks = _chunk_indexes(path)
+    checked = CheckedChunks()
+    first = list(read_recording(path, checked=checked))
+    assert checked.offsets == {c.chunk_start_offset for c in chunks}
+    assert list(read_recording(path, checked=checked)) == first == _expected(messages)
+    middle = chunks[len(chunks) // 2]
+    data = bytearray(path.read_bytes())
+    data[_end(middle) - 10] ^= 0xFF  # inside the chunk's (uncompressed) data: only its CRC sees
+    path.write_bytes(bytes(data))  # a new modification time: every chunk is checked again
+    for _ in range(2):
+        stats = ReadStats()
+        got = list(read_recording(path, stats=stats, checked=checked))
+        assert stats.damaged_records == 1
+        assert len(got) < len(first)
+        assert middle.chunk_start_offset not in checked.offsets
+
+
+def test_a_reread_does_not_compute_the_crcs_again(tmp_path: Path) -> None:
+    """The CRC is really spared: a byte flipped in place with the file's size and
+    modification time put back (nothing a replay meets: shown to prove the saving) goes
+    unnoticed by a reread with ``checked``, and is caught by a plain read."""
+    messages = _session(30)
+    path = tmp_path / "loop.mcap"
+    _write(path, messages, compression=Compression.NONE, chunk_size_bytes=4096)
+    checked = CheckedChunks()
+    list(read_recording(path, checked=checked))
+    st = path.stat()
+    middle = _chunk_indexes(path)[1]
+    data = bytearray(path.read_bytes())
+    data[_end(middle) - 10] ^= 0xFF
+    path.write_bytes(bytes(data))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    spared = ReadStats()
+    list(read_recording(path, stats=spared, checked=checked))
+    plain = ReadStats()
+    list(read_recording(path, stats=plain))
+    assert (spared.damaged_records, plain.damaged_records) == (0, 1)

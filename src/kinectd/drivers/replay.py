@@ -23,7 +23,12 @@ from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.images import depth_topic, rgb_topic
 from kinectd.protocol.joining import FrameJoiner
 from kinectd.protocol.messages import FRAME_PREFIX, FrameMessage, frame_topic
-from kinectd.recording.mcap_file import read_metadata, read_recording, summarize
+from kinectd.recording.mcap_file import (
+    CheckedChunks,
+    read_metadata,
+    read_recording,
+    summarize,
+)
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +93,7 @@ class ReplayDriver(PacedDriver):
         self._rate = timing.rate
         self._topics = (self._topic, depth_topic(sensor), rgb_topic(sensor))
         self.bad_messages = 0
+        self._checked = CheckedChunks()  # a looped lap re-reads bytes whose CRC passed
         first = self._first_frame()
         self._first_device_us = first.device_ts_us
         self._origin_ns = (
@@ -150,7 +156,7 @@ class ReplayDriver(PacedDriver):
 
     def _messages(self) -> Iterator[tuple[int, FrameMessage]]:
         joiner = FrameJoiner(on_bad_image=self._bad)
-        for rec in read_recording(self._path, topics=self._topics):
+        for rec in read_recording(self._path, topics=self._topics, checked=self._checked):
             if rec.topic not in self._topics:
                 continue  # "frame.k1" also prefixes "frame.k10"
             try:

@@ -570,11 +570,11 @@ class _Scan:
         self.stopped_at = offset
 
 
-def _parse(record: _Record) -> list[McapRecord]:
+def _parse(record: _Record, check_crcs: bool = True) -> list[McapRecord]:
     """The records a top-level record holds (a chunk's contents, or the record itself)."""
     stream = ReadDataStream(io.BytesIO(record.body))
     if record.opcode == Opcode.CHUNK:
-        return breakup_chunk(Chunk.read(stream), validate_crc=True)
+        return breakup_chunk(Chunk.read(stream), validate_crc=check_crcs)
     if record.opcode == Opcode.CHANNEL:
         return [Channel.read(stream)]
     if record.opcode == Opcode.MESSAGE:
@@ -584,9 +584,12 @@ def _parse(record: _Record) -> list[McapRecord]:
     return []
 
 
-def _parse_or_skip(path: Path, record: _Record, stats: ReadStats) -> list[McapRecord]:
+def _parse_or_skip(
+    path: Path, record: _Record, stats: ReadStats, checked: CheckedChunks | None = None
+) -> list[McapRecord]:
+    known = checked is not None and record.offset in checked.offsets
     try:
-        return _parse(record)
+        records = _parse(record, check_crcs=not known)
     except _DAMAGE_ERRORS as exc:
         stats.damaged_records += 1
         log.warning(
@@ -598,6 +601,9 @@ def _parse_or_skip(path: Path, record: _Record, stats: ReadStats) -> list[McapRe
             exc,
         )
         return []
+    if checked is not None and record.opcode == Opcode.CHUNK:
+        checked.offsets.add(record.offset)
+    return records
 
 
 def _opcode_name(opcode: int) -> str:
@@ -625,12 +631,30 @@ _MESSAGE_OPCODES: Final = frozenset({Opcode.CHUNK, Opcode.CHANNEL, Opcode.MESSAG
 
 
 @dataclass
+class CheckedChunks:
+    """The offsets of one file's chunks whose CRC passed, kept across reads of it: a looped
+    replay re-reads the same bytes every lap, and their CRC (a third of the read's cost on
+    uncompressed frames) need not be computed again. A file whose size or modification
+    time changed is checked afresh."""
+
+    offsets: set[int] = field(default_factory=set)
+    _stamp: tuple[int, int] | None = None
+
+    def of_file(self, st: os.stat_result) -> None:
+        stamp = (st.st_size, st.st_mtime_ns)
+        if stamp != self._stamp:
+            self.offsets.clear()
+            self._stamp = stamp
+
+
+@dataclass
 class _Decoder:
     """Turns MCAP Channel and Message records into RecordedMessages of the wanted topics."""
 
     path: Path
     prefixes: tuple[str, ...] | None
     stats: ReadStats
+    checked: CheckedChunks | None = None
     topics: dict[int, str] = field(default_factory=dict)  # channel id -> kinectd topic
     foreign: set[int] = field(default_factory=set)  # channels of another encoding
 
@@ -688,7 +712,11 @@ def _prefixes(topics: Collection[str] | None) -> tuple[str, ...] | None:
 
 
 def read_recording(
-    path: Path, topics: Collection[str] | None = None, *, stats: ReadStats | None = None
+    path: Path,
+    topics: Collection[str] | None = None,
+    *,
+    stats: ReadStats | None = None,
+    checked: CheckedChunks | None = None,
 ) -> Iterator[RecordedMessage]:
     """The messages of a recording, in file order (which is log-time order).
 
@@ -696,13 +724,17 @@ def read_recording(
     keeps every sensor's frames, ``"truth.k0"`` one topic); None keeps all. A truncated file
     yields every message of its complete chunks, then logs a warning with the byte offset
     where it stops; bad payloads and damaged chunks are skipped and logged. ``stats``, when
-    given, is filled in (see :class:`ReadStats`).
+    given, is filled in (see :class:`ReadStats`). ``checked``, kept between reads of one
+    file (a looped replay), spares the CRC of chunks that passed it in an earlier read of
+    the unchanged file.
 
     Raises RecordingError at once if the file is not MCAP or holds no whole Header record
     (an empty file, say), OSError if it cannot be opened.
     """
     _check_start(path)
-    decoder = _Decoder(path, _prefixes(topics), stats if stats is not None else ReadStats())
+    decoder = _Decoder(
+        path, _prefixes(topics), stats if stats is not None else ReadStats(), checked
+    )
     return _read_messages(decoder)
 
 
@@ -710,8 +742,10 @@ def _read_messages(decoder: _Decoder) -> Iterator[RecordedMessage]:
     path, stats = decoder.path, decoder.stats
     with path.open("rb") as f:
         scan = _Scan(f)
+        if decoder.checked is not None:
+            decoder.checked.of_file(os.fstat(f.fileno()))
         for record in scan.records(_MESSAGE_OPCODES):
-            yield from decoder.records(_parse_or_skip(path, record, stats))
+            yield from decoder.records(_parse_or_skip(path, record, stats, decoder.checked))
     stats.truncated_at_byte = scan.stopped_at
     if scan.stopped_at is not None:
         _warn_truncated(path, scan, f"read the {stats.messages} messages before that point")
