@@ -41,8 +41,9 @@ from kinectd.config import Config, ring_sensors
 from kinectd.config_dump import dump_config
 from kinectd.fusion.params import NormalCloud
 from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
-from kinectd.protocol.messages import SkeletonMessage
-from kinectd.recording.mcap_file import Compression
+from kinectd.protocol.codec import decode
+from kinectd.protocol.messages import SkeletonMessage, frame_from_envelope
+from kinectd.recording.mcap_file import Compression, read_recording
 from kinectd.services.health import percentiles_ms
 from kinectd.services.run import replaying
 from kinectd.services.stages import END_TO_END, STAGES, stage_durations_ns, summary_ms
@@ -105,6 +106,19 @@ class _Window:
             self.complete_ms.append(self.latencies_ms[-1])
 
 
+def _take_complete_share(files: list[Path]) -> float:
+    """The share of the take's frame slots in which every sensor has a frame: the ceiling of
+    complete sets (the simulated sensors drop ~1.5 % of frames, as a Kinect does). A
+    simulated sensor's frame index counts periods from the take's start (its phase is under
+    one period), so index k of every sensor is one slot."""
+    indexes = [
+        {frame_from_envelope(decode(r.parts)).frame_index for r in read_recording(f, ["frame."])}
+        for f in files
+    ]
+    slots = set().union(*indexes)
+    return sum(all(k in i for i in indexes) for k in slots) / max(len(slots), 1)
+
+
 def _counter_deltas(before: dict[str, Any], after: dict[str, Any]) -> dict[str, int]:
     """The matcher's counters (``status.fusion`` ``sync``) over the window."""
     return {
@@ -126,17 +140,11 @@ def _captures(pids: list[int]) -> list[int]:
     return out
 
 
-def _measure(
-    n: int,
-    folder: Path,
-    take_s: float,
-    seconds: float,
-    cloud: NormalCloud | None = None,
-    compression: Compression = Compression.NONE,
-    sync_wait_ms: float | None = None,
-) -> dict[str, Any]:
+def _simulated_take(
+    n: int, folder: Path, take_s: float, compression: Compression
+) -> dict[str, Path]:
+    """A walk_circle take of ``n`` sensors on a ring, one file per sensor."""
     take = folder / f"take{n}.mcap"
-    names = sensor_names(n)
     request = SimulateRequest(
         "builtin:walk_circle",
         take,
@@ -147,6 +155,11 @@ def _measure(
         split_sensors=True,
     )
     run_simulate(request, Config())
+    return split_paths(take, sensor_names(n))
+
+
+def _rig_config(n: int, cloud: NormalCloud | None, sync_wait_ms: float | None) -> Config:
+    """The default config with ``n`` sensors on a ring (and the bench's options)."""
     base = dataclasses.replace(Config(), sensors=ring_sensors(n))
     if cloud is not None:  # --cloud: the fusion's normals (merged: it subscribes to depth)
         normals = dataclasses.replace(base.fusion.normals, cloud=cloud)
@@ -154,7 +167,21 @@ def _measure(
     if sync_wait_ms is not None:
         service = dataclasses.replace(base.service, sync_wait_ms=sync_wait_ms)
         base = dataclasses.replace(base, service=service)
-    cfg = replaying(base, folder, split_paths(take, names))
+    return base
+
+
+def _measure(
+    n: int,
+    folder: Path,
+    take_s: float,
+    seconds: float,
+    cloud: NormalCloud | None = None,
+    compression: Compression = Compression.NONE,
+    sync_wait_ms: float | None = None,
+) -> dict[str, Any]:
+    takes = _simulated_take(n, folder, take_s, compression)
+    take_complete = _take_complete_share(list(takes.values()))
+    cfg = replaying(_rig_config(n, cloud, sync_wait_ms), folder, takes)
     config_path = folder / f"rig{n}.toml"
     config_path.write_text(dump_config(cfg))
     run = subprocess.Popen(
@@ -214,6 +241,7 @@ def _measure(
         "fusion_in_bytes_per_s": (s["inbox"]["bytes"] - status0["inbox"]["bytes"]) / elapsed,
         "sync": _counter_deltas(status0["sync"], s["sync"]),
         "frames_published": window.frames_published,
+        "take_complete_share": take_complete,
         "published_p50_ms": s["latency_ms"]["p50"],
         "fuse_p50_ms": s["fuse_ms"]["p50"],
         "arrival_ms": float(np.median([v["clock_offset_ms"] for v in s["sensors"].values()])),
@@ -282,9 +310,9 @@ def main() -> int:
             matched = r["sync"].get("frames_matched", 0)
             print(
                 f"  the matcher grouped {matched} of the {r['frames_published']} frames the "
-                f"captures published ({100 * matched / max(r['frames_published'], 1):.1f} %; "
-                f"the take itself lacks ~1.5 % of each sensor's frames, as a Kinect drops "
-                f"them); its counters: {r['sync']}"
+                f"captures published ({100 * matched / max(r['frames_published'], 1):.1f} %); "
+                f"the take has every sensor in {100 * r['take_complete_share']:.0f} % of its "
+                f"slots (the ceiling of complete sets); the matcher's counters: {r['sync']}"
             )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -317,7 +345,10 @@ def json_report(rigs: list[dict[str, Any]]) -> dict[str, Any]:
     worker's inbox received). Scripts outside the project read these keys: keep them.
     ``stages_ms``: the median of each stage, ``end_to_end`` and ``delivery`` in ms, and how
     many ``skeletons`` had stage stamps. ``sync``: the matcher's counters over the window
-    (``status.fusion`` ``sync``: frames matched, dropped by reason, sets skipped)."""
+    (``status.fusion`` ``sync``: frames matched, dropped by reason, sets skipped);
+    ``frames_published``: the frames the captures sent in the window (this bench counts
+    them); ``take_complete_sets``: the share of the take's slots holding every sensor, the
+    ceiling of ``complete_sets``."""
     return {
         "cores": os.cpu_count(),
         "rigs": [
@@ -332,6 +363,7 @@ def json_report(rigs: list[dict[str, Any]]) -> dict[str, Any]:
                 "stages_ms": r["stages_ms"],
                 "sync": r["sync"],
                 "frames_published": r["frames_published"],
+                "take_complete_sets": round(r["take_complete_share"], 4),
             }
             for r in rigs
         ],
