@@ -71,16 +71,7 @@ def _compact_sets(sets: FrameSets, params: FusionParams) -> tuple[FrameSets, np.
         row = []
         for f in frames:
             t0 = time.perf_counter()
-            features = edges[f.sensor].compute(
-                joints_m=f.joints_m,
-                states=f.states,
-                skeleton_valid=f.skeleton_valid,
-                calibration=f.calibration,
-                host_ts_ns=f.timestamp_us * 1000,
-                depth_mm=f.depth_mm,
-                rgb=f.rgb,
-                player_index=None,
-            )
+            features = edges[f.sensor].of_frame(f)
             times.append(time.perf_counter() - t0)
             row.append(dataclasses.replace(f, depth_mm=None, rgb=None, features=features))
         out.append(row)

@@ -63,7 +63,7 @@ from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import SkeletonMessage, skeleton_from_envelope
 from kinectd.services.supervisor import die_with_parent
 from kinectd.transport import CurveKeys, Subscriber, Transport, authorize_key, generate_keys
-from pipeline_probe import simulated_take  # bench/: the directory of this script
+from pipeline_probe import simulated_take, stop_group  # bench/: this script's directory
 
 PREFIX = "kdmh"  # every namespace made here is kdmh<pid>-f or kdmh<pid>-c<i>
 BENCH_NET = ipaddress.ip_network("198.18.0.0/15")
@@ -312,18 +312,9 @@ class NsProcess:
 
     def stop(self) -> None:
         """SIGTERM, a bounded wait, then SIGKILL of its group."""
-        p = self.process
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                p.send_signal(signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=STOP_TIMEOUT_S)
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(p.pid, signal.SIGKILL)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(timeout=5.0)
-        if p.stdout is not None:
-            p.stdout.close()
+        stop_group(self.process, STOP_TIMEOUT_S)
+        if self.process.stdout is not None:
+            self.process.stdout.close()
 
 
 def kinectd_argv(*args: str) -> list[str]:

@@ -148,6 +148,20 @@ def raise_on_termination() -> None:
     signal.signal(signal.SIGHUP, _raise_interrupted)
 
 
+def stop_group(process: subprocess.Popen[bytes], timeout_s: float = STOP_TIMEOUT_S) -> None:
+    """SIGTERM to ``process`` (a process group's leader), a wait of at most ``timeout_s``,
+    then SIGKILL of its whole group (children left by a leader that died or hung go too)."""
+    if process.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            process.send_signal(signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            process.wait(timeout=timeout_s)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(process.pid, signal.SIGKILL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        process.wait(timeout=5.0)
+
+
 class Pipeline:
     """``kinectd run --config CONFIG`` (or another ``command``, e.g. ``("fusion",)``) in its
     own session and process group."""
@@ -192,16 +206,7 @@ class Pipeline:
         if process is None:
             return
         pgid = process.pid
-        if process.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                process.send_signal(signal.SIGTERM)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                process.wait(timeout=STOP_TIMEOUT_S)
-        # Children left by a supervisor that died or hung go too.
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(pgid, signal.SIGKILL)
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            process.wait(timeout=5.0)
+        stop_group(process)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
             self.leftovers = group_members(pgid)

@@ -93,19 +93,6 @@ def turn_rgb() -> FrameSets:
     return take(ProceduralMotion.TURN_IN_PLACE, 1.2, seed=4, fps=10.0, with_rgb=True)
 
 
-def compute(edge: EdgeFeatures, f: SensorFrame) -> FrameFeatures | None:
-    return edge.compute(
-        joints_m=f.joints_m,
-        states=f.states,
-        skeleton_valid=f.skeleton_valid,
-        calibration=f.calibration,
-        host_ts_ns=f.timestamp_us * 1000,
-        depth_mm=f.depth_mm,
-        rgb=f.rgb,
-        player_index=None,
-    )
-
-
 def compact(
     sets: FrameSets, params: FusionParams, detector: object = None, *, only: set[str] | None = None
 ) -> FrameSets:
@@ -123,7 +110,7 @@ def compact(
                 f.sensor,
                 EdgeFeatures(EdgeParams.from_fusion(params), detector),  # type: ignore[arg-type]
             )
-            features = compute(edge, f)
+            features = edge.of_frame(f)
             assert features is not None
             row.append(dataclasses.replace(f, depth_mm=None, rgb=None, features=features))
         out.append(row)
@@ -183,7 +170,7 @@ def test_edge_normals_rotated_into_the_world_are_the_fusion_own_normals(
             for f in frames
         ]
         for i, f in enumerate(frames):
-            features = compute(edge, f)
+            features = edge.of_frame(f)
             assert features is not None
             world = transform_points(f.calibration.world_from_sensor, f.joints_m)
             fused, _, ok = depth_normals(

@@ -287,11 +287,11 @@ def _exits_on_bind_error(
 
 def _run(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
+    from kinectd.config import SensorDriver
     from kinectd.services.run import (
         RunOptions,
         missing_extras,
         pipeline_children,
-        replay_paths,
         session_timing,
     )
     from kinectd.services.supervisor import Supervisor
@@ -307,10 +307,14 @@ def _run(args: argparse.Namespace) -> int:
     # children have had time to start.
     epoch_ns = time.monotonic_ns() + round(RUN_START_DELAY_S * 1e9)
     cfg = _config(args.config)
-    base = args.config.parent if args.config is not None else Path.cwd()
-    origin_ns, lap_ns = (
-        session_timing(replay_paths(cfg, base)) if args.recording is None else (None, None)
-    )
+    # Resolved as the capture processes resolve them (_capture).
+    replayed = [
+        path
+        for s in cfg.sensors
+        if s.driver is SensorDriver.REPLAY
+        and (path := _config_relative(args.config, s.recording)) is not None
+    ]
+    origin_ns, lap_ns = session_timing(replayed) if args.recording is None else (None, None)
     options = RunOptions(
         args.config,
         args.recording,

@@ -125,35 +125,33 @@ class PacedStream:
         if item is None and self._loop and self._last is not None:
             self._lap_number += 1
             self._lap = self._make_lap(self._lap_number)
-            self._lap_base = (self._lap_start_ns(self._last[0]), self._last[1])
+            self._lap_base = (self._lap_start_ns(*self._last), self._last[1])
             item = next(self._lap, None)
         if item is None:
             self.finished = True
             return None
         return self._shifted(*item)
 
-    def _lap_start_ns(self, last_ns: int) -> int:
+    def _lap_start_ns(self, last_ns: int, last: DriverFrame) -> int:
         """Where the next lap's first item goes on the stream's time line: a whole number of
         frame periods after the first lap's start, so that a looped sensor keeps its phase
         (the fusion's matcher groups sensors by phase). The lap is the anchor's (the take's
         length, shared by the sensors of a take) or this stream's first lap in device time
         plus one period (its host stamps jitter)."""
         after_last_ns = last_ns + self._period_ns
-        if self._first_source_ns is None:
+        if self._first_source_ns is None or self._first_device_us is None:
             return after_last_ns
         if self._lap_ns is None:
-            self._lap_ns = self._lap_periods(after_last_ns) * self._period_ns
+            self._lap_ns = self._lap_periods(last, self._first_device_us) * self._period_ns
         # Never before the previous lap's end (a lap_ns shorter than what was recorded).
         return max(self._first_source_ns + self._lap_number * self._lap_ns, after_last_ns)
 
-    def _lap_periods(self, after_last_ns: int) -> int:
+    def _lap_periods(self, last: DriverFrame, first_device_us: int) -> int:
         lap_ns = None if self._anchor is None else self._anchor.lap_ns
         if lap_ns is not None:
             return -(-lap_ns // self._period_ns)  # the take's length, rounded up
-        if self._last is not None and self._first_device_us is not None:
-            span_us = (self._last[1].device_ts_us - self._first_device_us) % _DEVICE_WRAP
-            return round(span_us * 1000 / self._period_ns) + 1
-        return -(-(after_last_ns - (self._first_source_ns or 0)) // self._period_ns)
+        span_us = (last.device_ts_us - first_device_us) % _DEVICE_WRAP
+        return round(span_us * 1000 / self._period_ns) + 1
 
     def _shifted(self, t_ns: int, frame: DriverFrame) -> tuple[int, DriverFrame]:
         if self._first_source_ns is None:

@@ -36,6 +36,7 @@ from kinectd.fusion.types import (
     FaceResult,
     FrameFeatures,
     SensorCalibration,
+    SensorFrame,
 )
 from kinectd.geometry.depth import depth_at_pixels
 from kinectd.skeleton.topology import KINECT_V1, Topology
@@ -118,6 +119,20 @@ class EdgeFeatures:
             surface_depth_m=surface_depth_m(joints, depth_mm, calibration).astype(np.float32),
             body_box_px=body_box_px(depth_mm, player_index),
             face=self._face(joints, calibration, host_ts_ns, rgb) if valid else None,
+        )
+
+    def of_frame(self, frame: SensorFrame) -> FrameFeatures | None:
+        """:meth:`compute` for a fusion-side frame (its images, skeleton and capture time; no
+        player index): what a capture would have sent with it."""
+        return self.compute(
+            joints_m=frame.joints_m,
+            states=frame.states,
+            skeleton_valid=frame.skeleton_valid,
+            calibration=frame.calibration,
+            host_ts_ns=frame.timestamp_us * 1000,
+            depth_mm=frame.depth_mm,
+            rgb=frame.rgb,
+            player_index=None,
         )
 
     def _normals(

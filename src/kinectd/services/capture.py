@@ -228,24 +228,6 @@ class TrackerStats:
         }
 
 
-class FeatureSource(Protocol):
-    """What the fusion needs from one frame's images (kinectd.fusion.edge.EdgeFeatures);
-    None when it cannot tell (no depth)."""
-
-    def compute(
-        self,
-        *,
-        joints_m: npt.NDArray[np.float32],
-        states: npt.NDArray[np.uint8],
-        skeleton_valid: bool,
-        calibration: SensorCalibration,
-        host_ts_ns: int,
-        depth_mm: npt.NDArray[np.uint16] | None,
-        rgb: npt.NDArray[np.uint8] | None,
-        player_index: npt.NDArray[np.uint8] | None,
-    ) -> FrameFeatures | None: ...
-
-
 @dataclass
 class ImageStats:
     """Images published on depth./rgb. since start (frames whose images nobody wanted or
@@ -352,7 +334,7 @@ class CaptureService:
         notifier: Notifier | None = None,
         registration: DepthRegistration | None = None,
         tracker: RgbdTracker | None = None,
-        features: FeatureSource | None = None,
+        features: EdgeFeatures | None = None,
     ) -> None:
         """``tracker``: required with ``params.skeleton`` BLAZEPOSE (and only then), built
         for :attr:`published_calibration`. ``features``: computes each frame's feature block
@@ -533,9 +515,6 @@ class CaptureService:
 
     def wanted(self, topic: str) -> bool:
         """Whether a subscriber wants ``topic`` now (always, on a plain PUB socket)."""
-        return self._wanted(topic)
-
-    def _wanted(self, topic: str) -> bool:
         if self._xpub is None:
             return True
         self._demand.update(self._xpub.subscription_events())
@@ -546,13 +525,19 @@ class CaptureService:
         each if it exists, is wanted and its rate allows."""
         seq = self._seq
         # The gate last: a frame nobody wanted does not use up the rate's slot.
-        depth_wanted = frame.depth_mm is not None and self._wanted(depth_topic(self.sensor))
-        if frame.depth_mm is not None and depth_wanted and self._depth_gate.admit(host_ns):
+        if (
+            frame.depth_mm is not None
+            and self.wanted(depth_topic(self.sensor))
+            and self._depth_gate.admit(host_ns)
+        ):
             depth = DepthMessage(self.sensor, seq, host_ns, frame.depth_mm, frame.player_index)
             self._publisher.send(encode_depth(depth))
             self.stats.images.depth += 1
-        rgb_wanted = frame.rgb is not None and self._wanted(rgb_topic(self.sensor))
-        if frame.rgb is not None and rgb_wanted and self._rgb_gate.admit(host_ns):
+        if (
+            frame.rgb is not None
+            and self.wanted(rgb_topic(self.sensor))
+            and self._rgb_gate.admit(host_ns)
+        ):
             self._publisher.send(encode_rgb(RgbMessage(self.sensor, seq, host_ns, frame.rgb)))
             self.stats.images.rgb += 1
 

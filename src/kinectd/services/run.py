@@ -57,14 +57,6 @@ def session_timing(paths: Sequence[Path]) -> tuple[int | None, int | None]:
     return session_origin_ns(files), session_lap_ns(files)
 
 
-def replay_paths(cfg: Config, base: Path) -> list[Path]:
-    """The recordings of ``cfg``'s replay sensors (relative ones under ``base``, the config
-    file's folder, as the capture processes read them)."""
-    return [
-        base / s.recording for s in cfg.sensors if s.driver is SensorDriver.REPLAY and s.recording
-    ]
-
-
 def missing_extras(cfg: Config, *, fusion: bool = True) -> list[str]:
     """What the configured pipeline (with the fusion worker when ``fusion``) needs from the
     optional extras that is not installed: one line per sensor or setting, with the install
