@@ -339,7 +339,7 @@ def test_a_stalled_sensor_delays_sets_by_at_most_the_budget_and_then_not_at_all(
     matcher: FrameSetMatcher[Item] = FrameSetMatcher(params)
     emitted = _run_live(matcher, [(ts, (ts, n, i)) for ts, n, i in frames])
     _check_sets([fs for _, fs in emitted], params)
-    budget_ns = params.wait_budget_ns
+    budget_ns = params.wait_budget_ns + 2 * MS  # from c's due time: 2 ms after the centre
     for at_ns, frame_set in emitted:
         delay_ns = at_ns - frame_set.reference_ns
         if frame_set.complete:
@@ -385,13 +385,45 @@ def test_waiting_is_bounded_by_the_budget_without_further_frames() -> None:
     matcher: FrameSetMatcher[Item] = FrameSetMatcher(params)
     t0 = 5_000 * MS
     assert matcher.push("a", t0, ("a", 0), t0) == []  # b not heard yet: the grid waits
-    assert matcher.poll(t0 + params.wait_budget_ns - 1) == []
-    (first,) = matcher.poll(t0 + params.wait_budget_ns)
+    # b's phase is unknown: its frame is due up to half a period after the slot's centre.
+    due_ns = t0 + PERIOD_NS // 2 + params.wait_budget_ns
+    assert matcher.poll(due_ns - 1) == []
+    (first,) = matcher.poll(due_ns)
     assert first.missing == ("b",)
     assert first.frames == {"a": ("a", 0)}
     assert matcher.push("a", t0 + PERIOD_NS, ("a", 1), t0 + PERIOD_NS) == []
-    assert matcher.poll(t0 + PERIOD_NS + params.wait_budget_ns - 1) == []
-    assert len(matcher.poll(t0 + PERIOD_NS + params.wait_budget_ns)) == 1
+    assert matcher.poll(due_ns + PERIOD_NS - 1) == []
+    assert len(matcher.poll(due_ns + PERIOD_NS)) == 1
+
+
+def test_a_lost_frame_is_given_up_on_a_budget_after_it_was_due() -> None:
+    # a exposes 6 ms before the slot's centre, b 6 ms after; frames arrive 3 ms after their
+    # stamps. Waiting for a lost frame costs the budget past its own due time (its phase plus
+    # its lag), not the rest of the slot.
+    params = MatcherParams(sensors=("a", "b"), wait_budget_ns=8 * MS)
+    offset_ns = {"a": -6 * MS, "b": 6 * MS}
+    lag_ns = 3 * MS
+
+    def push(name: str, k: int) -> list[FrameSet[Item]]:
+        ts = t0 + k * PERIOD_NS + offset_ns[name]
+        return matcher.push(name, ts, (name, k), ts + lag_ns)
+
+    matcher: FrameSetMatcher[Item] = FrameSetMatcher(params)
+    t0 = 1_000 * MS
+    for k in range(20):
+        assert all(fs.complete for fs in push("a", k) + push("b", k))
+    # b's frame 20 is lost: given up on 6 + 3 + 8 ms after the centre.
+    ref_ns = t0 + 20 * PERIOD_NS
+    assert push("a", 20) == []
+    assert matcher.poll(ref_ns + 17 * MS - 1) == []
+    (frame_set,) = matcher.poll(ref_ns + 17 * MS)
+    assert (frame_set.reference_ns, frame_set.missing) == (ref_ns, ("b",))
+    # a's frame 21 is lost: it was due at -6 + 3 + 8 = 5 ms, so b's frame (at 9 ms) goes out
+    # at once.
+    assert all(fs.complete for fs in matcher.poll(ref_ns + PERIOD_NS))
+    (frame_set,) = push("b", 21)
+    assert (frame_set.reference_ns, frame_set.missing) == (ref_ns + PERIOD_NS, ("a",))
+    _check_accounting(matcher)
 
 
 # --------------------------------------------------------------------------------------
@@ -623,10 +655,11 @@ def test_live_sets_leave_within_the_wait_budget(
     _check_sets([fs for _, fs in emitted], params)
     _check_accounting(matcher)
     delays_ns = [at_ns - fs.reference_ns for at_ns, fs in emitted if at_ns >= 0]
-    # The budget counts from when the awaited sensor's frames arrive (its measured lag, the
-    # median of its link's latency plus jitter), not from the stamp.
+    # The budget counts from when the awaited sensor's frames are due: its phase (within half
+    # a period of the centre) plus its measured lag (its link's latency plus jitter).
     lag_ns = max(link_ns.values()) + 5 * MS
-    assert max(delays_ns[1:], default=0) <= params.wait_budget_ns + lag_ns + 2 * MS
+    due_ns = PERIOD_NS // 2 + lag_ns
+    assert max(delays_ns[1:], default=0) <= params.wait_budget_ns + due_ns + 2 * MS
     # The first set waits for the grid too, whose first centre may precede the first frame.
     assert delays_ns[0] <= params.wait_budget_ns + lag_ns + PERIOD_NS // 2 + 2 * MS
     # ... and never later than the lag that was measured for the sensors.

@@ -564,8 +564,9 @@ class ServiceConfig:
     sync_clock: SyncClock = SyncClock.MONOTONIC
     # Frames within this of a set's reference time are one set (default: half a period).
     sync_tolerance_ms: float = 16.7
-    # How long after a set's time to wait for a late sensor before fusing what is there.
-    sync_wait_ms: float = 50.0
+    # How long past a missing sensor's due time (its place in the set plus its arrival lag) to
+    # wait for its frame before fusing what is there (bench/sync_budget.py picked it).
+    sync_wait_ms: float = 20.0
     status_period_s: float = 1.0
     # Health (status.fusion "healthy", docs/pipeline.md "Health"): judged over this window,
     # unhealthy when the latency p99 exceeds its budget or a joint outruns the speed bound.

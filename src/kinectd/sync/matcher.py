@@ -44,22 +44,26 @@ Grouping rule (a slot grid with per-sensor phases):
   two pairings. A sensor that (re)acquires a phase lets the cut be chosen afresh.
 * Emission, in increasing ``reference_ns``. A slot is emitted as soon as every live sensor
   has delivered its frame for it or a later frame (so none of its frames can still come),
-  otherwise once ``now_ns >= reference_ns + lag + wait_budget_ns`` (arrival lag, below).
+  otherwise once ``now_ns >= reference_ns + due + wait_budget_ns``: ``due`` is the latest,
+  over the sensors still awaited, of ``phi_s`` (``P/2`` while unknown) plus the sensor's
+  arrival lag (below), so the budget counts from when the missing frame should have come.
+  A sensor exposing early in the slot is given up on early: waiting for a lost frame (the
+  common case of an incomplete set) costs the budget, not the rest of the slot.
   A sensor is live while its newest stamp (plus how much later than the earliest sensor's
   its frames arrive) is no older than ``absent_after_ns`` before the slot's centre
   (sensors not yet heard from count from the first frame); an absent one is not waited for, so a
   stalled sensor delays a few sets by the budget and then none. Its phase is kept through
   short absences and forgotten after ``relearn_phase_after_ns`` of silence. The grid itself
   is laid once every sensor has sent a frame or the budget has passed since the earliest
-  one; as the first centre may precede that frame by up to half a period, the first set
-  alone may leave up to half a period past its budget.
+  one (at least a period, so that every sensor's first frame is in); as the first centre
+  may precede that frame by up to half a period, the first set alone may leave up to half a
+  period past its budget.
 * Late frames. A frame falling into a slot that has already been emitted (or passed empty)
   is dropped: as a duplicate if its sensor is in that set, else as late. A stamp not newer
   than its sensor's newest stamp (a clock that went back) is dropped as backwards.
 * Arrival lag. Each sensor's lag (``now_ns`` minus corrected stamp: the transport delay,
-  or a queue on a busy host) is the second largest of its last 16 frames'. A slot's
-  deadline is ``reference_ns + lag + wait_budget_ns`` with the largest lag of the sensors it
-  waits for, so frames that come seconds late under load still meet their deadlines. The
+  or a queue on a busy host) is the second largest of its last 16 frames'. It is part of a
+  slot's deadline (``due``), so frames that come seconds late under load still meet it. The
   grid never passes an empty slot on the clock's word alone (only to reach queued frames),
   so after a stall the late frames still find their slots.
 * Bounded trust. A frame stamped more than ``max_ahead_ns`` ahead of ``now_ns`` is dropped
@@ -75,9 +79,10 @@ Grouping rule (a slot grid with per-sensor phases):
 
 Determinism: the sets depend only on the frames' corrected stamps, never on the order in
 which different sensors' frames arrive, as long as each set is complete or final before it
-times out: if every frame arrives less than ``wait_budget_ns - P`` after its stamp and no
-sensor goes absent, any interleaving that keeps each sensor's own order, with ``now_ns`` the
-newest stamp seen, yields the same sets as the stamp-ordered replay.
+times out: if every frame arrives less than ``wait_budget_ns - P/2`` after its stamp (a
+frame lies within ``P/2`` of its expected time) and no sensor goes absent, any interleaving
+that keeps each sensor's own order, with ``now_ns`` the newest stamp seen, yields the same
+sets as the stamp-ordered replay.
 
 Limitations:
 
@@ -116,7 +121,9 @@ T = TypeVar("T")
 
 DEFAULT_FRAME_PERIOD_NS = 33_333_333  # 30 fps
 DEFAULT_TOLERANCE_NS = 16_666_667  # half a 30 fps period
-DEFAULT_WAIT_BUDGET_NS = 50_000_000
+# Past the due time (bench/sync_budget.py: random rigs of 2-16 sensors; on a quiet host no
+# frame is lost from 10 ms on, with 0-3 % of frames held up 5-60 ms 20 ms loses ~1 %).
+DEFAULT_WAIT_BUDGET_NS = 20_000_000
 DEFAULT_ABSENT_AFTER_NS = 100_000_000  # three periods: one lost frame is not an absence
 DEFAULT_RELEARN_PHASE_AFTER_NS = 1_000_000_000  # a capture process restarts in seconds
 # Trust in stamps ahead of the fusion clock: none is ahead on one host (a frame is stamped
@@ -183,8 +190,9 @@ class MatcherParams:
     * ``sensors``: the configured sensors' names, in the order sets list them.
     * ``tolerance_ns``: a set's members lie within this of its ``reference_ns``; default half
       a 30 fps period.
-    * ``wait_budget_ns``: how long after a set's reference the matcher waits for missing
-      live sensors before emitting what it has (``now_ns >= reference_ns + wait_budget_ns``).
+    * ``wait_budget_ns``: how long past a missing live sensor's due time (its expected time
+      in the slot plus its arrival lag) the matcher waits for its frame before emitting what
+      it has. Jitter beyond the lag (the second largest of 16 arrivals) must fit in it.
     * ``clock_offsets_ns``: added to a sensor's stamps to bring them onto the fusion host's
       clock (sensors captured on other hosts); missing sensors get 0.
     * ``min_sensors``: sets with fewer frames are discarded (counted, not emitted).
@@ -314,7 +322,7 @@ class _Survey:
     counts: dict[str, int]  # sensor -> frames queued in its window (1 unless duplicated)
     waiting: bool  # a live sensor has nothing queued, so its frame may still come
     next_offset: int | None  # slots ahead to the first queued frame beyond this slot
-    lag_ns: int = 0  # how late the awaited sensors' frames arrive: the budget starts then
+    due_ns: int = 0  # after the slot's centre, when the awaited sensors' frames are due
 
 
 @dataclass(slots=True)
@@ -502,11 +510,16 @@ class FrameSetMatcher(Generic[T]):
             return False
         return track.lag_ns - floor_ns > self._params.max_ahead_ns
 
-    def _lag_allowance_ns(self, tracks: Iterable[_Track[T]]) -> int:
-        """How much later than their stamps these sensors' frames are expected (>= 0): the
-        wait budget counts from then, so frames late by a steady transport delay or queue
-        (an overloaded host) are still waited for."""
-        return max([0, *(t.lag_ns for t in tracks if t.lag_ns is not None)])
+    def _due_ns(self, tracks: Iterable[_Track[T]]) -> int:
+        """How long after a slot's centre these sensors' frames are due (>= 0): each one's
+        expected offset in the slot (its phase; half a period while not known) plus how late
+        its frames arrive (its lag). The wait budget counts from then, so frames late by a
+        steady transport delay or queue (an overloaded host) are still waited for, and a
+        sensor exposing early in the slot is given up on early (its frame was lost)."""
+        due_ns = [
+            (self._half_ns if t.phase_ns is None else t.phase_ns) + (t.lag_ns or 0) for t in tracks
+        ]
+        return max([0, *due_ns])
 
     def _drain(self, now_ns: int, *, final: bool) -> list[FrameSet[T]]:
         """Emit (or pass, if empty) slots in grid order while they are ready."""
@@ -516,7 +529,7 @@ class FrameSetMatcher(Generic[T]):
         ref_ns = self._next_ref_ns
         while ref_ns is not None and self.pending_frames:
             survey = self._survey(ref_ns)
-            timed_out = final or now_ns >= ref_ns + survey.lag_ns + self._params.wait_budget_ns
+            timed_out = final or now_ns >= ref_ns + survey.due_ns + self._params.wait_budget_ns
             if survey.waiting and not timed_out:
                 break
             if survey.counts:
@@ -549,10 +562,11 @@ class FrameSetMatcher(Generic[T]):
             return False
         earliest_ns = min(heads.values())
         everyone_queued = all(t.queue for t in self._tracks.values())
-        lag_ns = self._lag_allowance_ns(self._tracks.values())
-        if not (
-            final or everyone_queued or now_ns >= earliest_ns + lag_ns + self._params.wait_budget_ns
-        ):
+        lag_ns = max([0, *(t.lag_ns for t in self._tracks.values() if t.lag_ns is not None)])
+        # Every sensor's first frame lies within a period of the earliest: the first cut is
+        # chosen among all of them however small the budget.
+        wait_ns = max(self._params.wait_budget_ns, self._period_ns)
+        if not (final or everyone_queued or now_ns >= earliest_ns + lag_ns + wait_ns):
             return False
         for name, head_ns in heads.items():
             if head_ns < earliest_ns + self._period_ns:
@@ -586,7 +600,7 @@ class FrameSetMatcher(Generic[T]):
             offset = 1 + (track.queue[0].ts_ns - end_ns) // self._period_ns
             if survey.next_offset is None or offset < survey.next_offset:
                 survey.next_offset = offset
-        survey.lag_ns = self._lag_allowance_ns(awaited)
+        survey.due_ns = self._due_ns(awaited)
         return survey
 
     def _phase_from_head(self, track: _Track[T], ref_ns: int) -> None:
@@ -646,7 +660,7 @@ class FrameSetMatcher(Generic[T]):
         """
         jump = survey.next_offset
         if jump is not None and survey.waiting and not final:
-            budget_ns = self._params.wait_budget_ns + survey.lag_ns
+            budget_ns = self._params.wait_budget_ns + survey.due_ns
             first_open = (now_ns - budget_ns - ref_ns) // self._period_ns + 1
             jump = min(jump, first_open)
         return jump
