@@ -5,9 +5,11 @@ rgb.<sensor>, the other only compact frames. ``kinectd fuse`` of the --frames re
 exactly the skeletons of the same captures as pre-1.3 full frames, and the captures'
 features alone fuse as their images would.
 
-Not asserted: equality with the skeletons the live worker published. On this loaded 2-core
-machine the live matcher forms other sets than the offline one (frames skipped or late), and
-the fusion's state (bone lengths, solver) carries each difference into the later sets."""
+``kinectd fuse --sets live`` of the plain recording rebuilds the live worker's own sets (from
+its skeleton.unified) and gives exactly the skeletons the worker published. Matching the
+frames anew (the default) is not compared with the live skeletons: on a loaded machine the
+live matcher forms other sets (frames skipped or late), and the fusion's state (bone
+lengths, solver) carries each difference into the later sets."""
 
 from __future__ import annotations
 
@@ -22,10 +24,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from kinectd.cli import main
 from kinectd.config import Config, ring_sensors
 from kinectd.config_dump import dump_config
 from kinectd.fusion.params import FacingDetector, NormalCloud
-from kinectd.offline.fuse import FuseRequest, run_fuse
+from kinectd.offline.fuse import FuseRequest, SetSource, run_fuse
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 from kinectd.protocol.codec import decode
 from kinectd.protocol.joining import FrameJoiner
@@ -158,7 +161,7 @@ def _by_members(path: Path) -> dict[tuple[tuple[str, int], ...], SkeletonMessage
     out = {}
     for rec in read_recording(path, topics=["skeleton.unified"]):
         message = skeleton_from_envelope(decode(rec.parts))
-        out[tuple((f.sensor, f.seq) for f in message.fused)] = message
+        out[tuple(sorted((f.sensor, f.seq) for f in message.fused))] = message
     return out
 
 
@@ -221,3 +224,43 @@ def test_the_features_a_live_capture_sent_fuse_as_its_images_would(
     assert len(edge) == len(full)
     worst = max(float(np.nanmax(np.abs(a - b))) for a, b in zip(edge, full, strict=True))
     assert worst < 1e-4, worst  # metres: float32 normals on the wire
+
+
+def test_the_live_workers_sets_fuse_offline_to_exactly_the_skeletons_it_published(
+    session: Session, tmp_path: Path
+) -> None:
+    live = _by_members(session.compact)
+    request = FuseRequest(
+        session.compact,
+        tmp_path / "live-fused.mcap",
+        session.config.fusion,
+        baselines=False,
+        sets=SetSource.LIVE,
+    )
+    result = run_fuse(request, None)
+    stats, comparison = result.live_sets, result.live_comparison
+    assert stats is not None
+    assert comparison is not None
+    # The recorders subscribed before the captures began: the worker's first set is in.
+    assert stats.first_seq == 0
+    assert stats.incomplete == 0
+    assert comparison.compared == stats.sets == len(live) >= 20
+    assert comparison.equal == comparison.compared, comparison
+    offline = _by_members(request.out)
+    assert offline.keys() == live.keys()
+    for members, message in live.items():
+        np.testing.assert_array_equal(
+            offline[members].skeleton.positions_m, message.skeleton.positions_m
+        )
+
+
+def test_fuse_sets_live_says_how_many_skeletons_equal_the_live_ones(
+    session: Session, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "pipeline.toml"
+    config.write_text(dump_config(session.config))
+    out = tmp_path / "cli-fused.mcap"
+    args = ["fuse", str(session.compact), "--out", str(out), "--sets", "live", "--no-baselines"]
+    assert main([*args, "--config", str(config)]) == 0
+    live = len(_by_members(session.compact))
+    assert f"{live} of {live} skeletons equal the live ones" in capsys.readouterr().out

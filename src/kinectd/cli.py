@@ -18,6 +18,7 @@ from kinectd import __version__, cli_live
 
 if TYPE_CHECKING:
     from kinectd.config import Config
+    from kinectd.offline.live_sets import LiveComparison, LiveSetStats
 
 log = logging.getLogger("kinectd")
 
@@ -337,6 +338,14 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         help="use the config's sensor poses instead of the recorded ones (e.g. after "
         "kinectd calibrate, or for an imported recording)",
     )
+    fuse.add_argument(
+        "--sets",
+        choices=["matched", "live"],
+        default="matched",
+        help="matched (default): match the frames into sets anew; live: the sets the live "
+        "worker fused (a kinectd record of the session: its skeleton.unified messages), "
+        "and compare the skeletons with the live ones",
+    )
     _add_config(fuse)
 
     ev = sub.add_parser("evaluate", help="metrics of a fused recording against ground truth")
@@ -463,7 +472,7 @@ def _fuse(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from kinectd.fusion.params import FusionMode
-    from kinectd.offline.fuse import FuseRequest, run_fuse
+    from kinectd.offline.fuse import FuseRequest, SetSource, run_fuse
     from kinectd.profile import load_actor_profile, resolve_profile_path
     from kinectd.progress import terminal_progress
     from kinectd.services.face_detectors import build_face_detector
@@ -487,6 +496,7 @@ def _fuse(args: argparse.Namespace) -> int:
         extrinsics={s.name: s.calibration().world_from_sensor for s in cfg.sensors}
         if args.extrinsics_from_config
         else None,
+        sets=SetSource(args.sets),
     )
     with terminal_progress("fuse") as progress:
         result = run_fuse(request, detector, progress)
@@ -495,7 +505,27 @@ def _fuse(args: argparse.Namespace) -> int:
         f"{result.wall_s:.1f} s ({result.sets_per_s:.0f} sets/s), "
         f"{result.bad_messages} bad messages dropped\n"
     )
+    if result.live_sets is not None and result.live_comparison is not None:
+        sys.stdout.write(_live_summary(result.live_sets, result.live_comparison) + "\n")
     return 0
+
+
+def _live_summary(stats: LiveSetStats, comparison: LiveComparison) -> str:
+    line = (
+        f"live sets: {stats.sets} rebuilt ({stats.incomplete} lacking a capture the worker "
+        f"had); {comparison.equal} of {comparison.compared} skeletons equal the live ones"
+    )
+    if comparison.first_difference_seq is not None:
+        line += (
+            f" (first difference at seq {comparison.first_difference_seq}, "
+            f"largest {comparison.max_difference_m * 100:.2f} cm)"
+        )
+    if stats.first_seq:
+        line += (
+            f"; the recording begins at the worker's skeleton {stats.first_seq}: the fusion's "
+            f"state before it is not in the recording"
+        )
+    return line
 
 
 def _add_track(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -28,6 +28,7 @@ import logging
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
+from enum import Enum
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +56,13 @@ from kinectd.fusion.types import (
 )
 from kinectd.geometry.camera import transform_points
 from kinectd.geometry.rotations import joint_orientations
+from kinectd.offline.live_sets import (
+    LiveComparison,
+    LiveSetStats,
+    LiveSkeleton,
+    live_sets,
+    read_live_skeletons,
+)
 from kinectd.offline.prefetch import Prefetch
 from kinectd.progress import Progress, Ticker
 from kinectd.protocol.codec import ProtocolError, decode
@@ -95,6 +103,13 @@ TRUTH = "truth"
 BASELINES = ("mean_facing", "confidence_weighted")
 
 
+class SetSource(Enum):
+    """Where ``kinectd fuse`` takes its frame sets from."""
+
+    MATCHED = "matched"  # the frames matched anew by host stamp
+    LIVE = "live"  # the sets the live worker fused (kinectd.offline.live_sets)
+
+
 @dataclass(frozen=True)
 class FuseRequest:
     recording: Path
@@ -109,6 +124,7 @@ class FuseRequest:
     # The session's other per-sensor recordings (the demo's input.<sensor>.mcap): their
     # frames are merged with ``recording``'s by time.
     more: tuple[Path, ...] = ()
+    sets: SetSource = SetSource.MATCHED
 
     @property
     def recordings(self) -> tuple[Path, ...]:
@@ -121,6 +137,9 @@ class FuseResult:
     frames_read: int
     bad_messages: int
     wall_s: float
+    # SetSource.LIVE: how the sets were rebuilt and how the skeletons compare with the live ones
+    live_sets: LiveSetStats | None = None
+    live_comparison: LiveComparison | None = None
 
     @property
     def sets_per_s(self) -> float:
@@ -266,6 +285,7 @@ class _Job:
         self.merger = SkeletonMerger()
         self.half_widths_m = default_half_widths_m()
         self.seq = 0
+        self.comparison = LiveComparison()
 
     def _fuser(self, params: FusionParams) -> Fuser:
         return Fuser(
@@ -278,6 +298,9 @@ class _Job:
         if self.shared is not None:
             self.shared.new_frame_set()
         results = {name: fuser.step(sensor_frames) for name, fuser in self.fusers.items()}
+        if matched.live is not None:
+            unified = results[UNIFIED]
+            self.comparison.add(matched.live, unified.positions_m, int(unified.flags))
         bbox: dict[str, float] = {}
         if self.request.baselines:
             unified = results[UNIFIED]
@@ -368,6 +391,7 @@ class MatchedSet:
 
     frames: list[FrameMessage]
     truths: list[TruthMessage | None]
+    live: LiveSkeleton | None = None  # SetSource.LIVE: what the worker published for it
 
 
 def _merged_frames(
@@ -426,6 +450,25 @@ def matched_sets(
     inputs.bad += stats.bad_messages
 
 
+def recorded_live_sets(
+    recordings: Sequence[Path],
+    sensors: Sequence[str],
+    inputs: _Inputs,
+    stats: LiveSetStats,
+) -> Iterator[MatchedSet]:
+    """The sets the live worker fused (its ``skeleton.unified`` messages in the recordings),
+    rebuilt from the recordings' frames, in the worker's order."""
+    plan = read_live_skeletons(recordings)
+    read_stats = ReadStats()
+    with Prefetch(_merged_frames(recordings, inputs, read_stats)) as frames:
+        for live, members in live_sets(frames, plan, sensors, stats):
+            if not members:
+                continue  # the recorder had none of its captures
+            truths = [inputs.truths.pop((m.sensor, m.seq), None) for m in members]
+            yield MatchedSet(members, truths, live)
+    inputs.bad += read_stats.bad_messages
+
+
 def _with_extrinsics(matched: MatchedSet, extrinsics: Mapping[str, FloatArray]) -> MatchedSet:
     frames = [
         replace(f, calibration=replace(f.calibration, world_from_sensor=extrinsics[f.sensor]))
@@ -468,11 +511,18 @@ def run_fuse(
     with RecordingWriter(request.out, metadata=metadata) as writer:
         job = _Job(request, sensors, writer, detector)
         ticker = Ticker(progress, None, "frame sets")
-        for matched in matched_sets(request.recordings, sensors, request.fps, inputs):
+        live_stats = LiveSetStats() if request.sets is SetSource.LIVE else None
+        sets = (
+            matched_sets(request.recordings, sensors, request.fps, inputs)
+            if live_stats is None
+            else recorded_live_sets(request.recordings, sensors, inputs, live_stats)
+        )
+        for matched in sets:
             if request.extrinsics is None:
                 job.fuse(matched)
             else:
                 job.fuse(_with_extrinsics(matched, request.extrinsics))
             ticker.add()
     elapsed_s = time.perf_counter() - started
-    return FuseResult(job.seq, inputs.frames_read, inputs.bad, elapsed_s)
+    comparison = job.comparison if live_stats is not None else None
+    return FuseResult(job.seq, inputs.frames_read, inputs.bad, elapsed_s, live_stats, comparison)
