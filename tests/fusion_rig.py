@@ -41,7 +41,15 @@ def geometric_params() -> FusionParams:
 
 def rig_matcher() -> MatcherParams:
     """The worker's default matcher for the four test sensors at 30 fps."""
-    return matcher_params(SENSORS, 30.0, 16.7, 50.0)
+    service = Config().service
+    return matcher_params(SENSORS, 30.0, service.sync_tolerance_ms, service.sync_wait_ms)
+
+
+def past_the_wait_s(params: MatcherParams) -> float:
+    """Clock time after a set's frames that passes its deadline for a sensor that never
+    sent one: half a period (a phase never learned), the budget, and 10 ms for the frames'
+    arrival lag on the rig (5 ms)."""
+    return (params.frame_period_ns // 2 + params.wait_budget_ns) / 1e9 + 0.01
 
 
 def simulated_sets(
@@ -108,7 +116,7 @@ class Rig:
         self.clock.advance((set_time_ns(k) + 5_000_000 - self.clock.monotonic_ns()) / 1e9)
         self.serve_until(lambda: self.service.sets_fused > before, timeout_s=1.0)
         if self.service.sets_fused == before:
-            self.clock.advance(0.06)  # past sync_wait_ms: fuse what is there
+            self.clock.advance(past_the_wait_s(self.service.params.matcher))  # fuse what is there
             self.serve_until(lambda: self.service.sets_fused > before)
 
     def received(self) -> list[SkeletonMessage]:

@@ -160,7 +160,11 @@ def test_a_slow_sensor_makes_the_worker_unhealthy_naming_it(
     assert len(k3) == 1, status["reasons"]
     assert k3[0].endswith(" fps, below half of 30 Hz")
     assert status["sensors"]["k3"]["fps"] == pytest.approx(7.5, abs=0.5)
-    assert any(r.startswith("complete sets 2") for r in status["reasons"]), status["reasons"]
+    # k3 is in at most one set of four: its frames come 133 ms apart, so between them it
+    # counts as absent (absent_after_ns, 100 ms) and a set may leave before its frame.
+    complete = [r for r in status["reasons"] if r.startswith("complete sets ")]
+    assert len(complete) == 1, status["reasons"]
+    assert int(complete[0].split()[2].rstrip("%")) <= 25, complete
     assert not any(r.startswith(("k0", "k1", "k2")) for r in status["reasons"])
     # Upstream: the watchdog is still fed while STATUS= says why it is unhealthy.
     assert status["health"]["feeds_watchdog"] is True
