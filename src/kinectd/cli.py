@@ -589,6 +589,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
 
     report, aligned = evaluate(args.fused)
+    for warning in report["warnings"]:
+        log.warning("%s", warning)
     if args.json is not None:
         write_json(report, args.json)
     if args.plots is not None:

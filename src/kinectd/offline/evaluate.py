@@ -43,6 +43,7 @@ from kinectd.evaluation.report import (
     same_as_unified,
     table_methods,
 )
+from kinectd.fusion.rig_checks import disagreement_warning, pose_warnings
 from kinectd.fusion.types import UnifiedSkeleton
 from kinectd.geometry.camera import transform_points
 from kinectd.protocol.codec import ProtocolError, decode
@@ -316,7 +317,27 @@ def evaluate(path: Path) -> tuple[dict[str, Any], Aligned]:
     report["recording"] = str(path)
     report["sensors"] = list(aligned.sensors)
     report["bad_messages"] = fused.bad_messages
+    report["warnings"] = [f"{path}: {w}" for w in _warnings(fused, report)]
     return report, aligned
+
+
+def _warnings(fused: FusedRecording, report: Mapping[str, Any]) -> list[str]:
+    """The loud checks (kinectd.fusion.rig_checks) on the fused take: uncalibrated poses,
+    sensors that disagree, a unified stream that placed nothing."""
+    poses: dict[str, FloatArray] = {}
+    for (sensor, _), frame in sorted(fused.frames.items()):
+        poses.setdefault(sensor, frame.calibration.world_from_sensor)
+    found = pose_warnings(poses)
+    disagreement = report.get("sensor_disagreement_m")
+    if disagreement is not None:
+        over = "frame sets, joints and pairs of facing sensors"
+        warning = disagreement_warning(disagreement, measured_over=over)
+        if warning is not None:
+            found.append(warning)
+    placed = report["methods"].get(UNIFIED, {}).get("frames_with_output")
+    if not placed:
+        found.append("the unified skeleton placed no joint in any frame set")
+    return found
 
 
 def write_json(report: Mapping[str, Any], out: Path) -> None:

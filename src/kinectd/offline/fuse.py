@@ -46,6 +46,12 @@ from kinectd.evaluation.peers import (
 )
 from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.params import FusionMode, FusionParams
+from kinectd.fusion.rig_checks import (
+    disagreement_warning,
+    median_disagreement_m,
+    pose_warnings,
+    set_disagreement_m,
+)
 from kinectd.fusion.types import (
     FaceBox,
     FaceDetector,
@@ -140,6 +146,9 @@ class FuseResult:
     # SetSource.LIVE: how the sets were rebuilt and how the skeletons compare with the live ones
     live_sets: LiveSetStats | None = None
     live_comparison: LiveComparison | None = None
+    # Loud checks (kinectd.fusion.rig_checks), also logged: uncalibrated poses, sensors that
+    # disagree after fusion, a take that fused to nothing.
+    warnings: tuple[str, ...] = ()
 
     @property
     def sets_per_s(self) -> float:
@@ -286,6 +295,9 @@ class _Job:
         self.half_widths_m = default_half_widths_m()
         self.seq = 0
         self.comparison = LiveComparison()
+        self.poses: dict[str, FloatArray] = {}  # each sensor's first pose
+        self.disagreements_m: list[float] = []  # per set, among the facing sensors
+        self.placed_sets = 0  # sets whose unified skeleton placed a joint
 
     def _fuser(self, params: FusionParams) -> Fuser:
         return Fuser(
@@ -298,6 +310,7 @@ class _Job:
         if self.shared is not None:
             self.shared.new_frame_set()
         results = {name: fuser.step(sensor_frames) for name, fuser in self.fusers.items()}
+        self._check(present, results[UNIFIED])
         if matched.live is not None:
             unified = results[UNIFIED]
             self.comparison.add(matched.live, unified.positions_m, int(unified.flags))
@@ -312,6 +325,32 @@ class _Job:
         ideal = self.fusers[UNIFIED].bone_lengths.ideal_lengths_m()
         self._write(matched, results, FrameSetEvaluation(self.seq, bbox, tuple(ideal.tolist())))
         self.seq += 1
+
+    def _check(self, present: Sequence[FrameMessage], unified: UnifiedSkeleton) -> None:
+        for m in present:
+            self.poses.setdefault(m.sensor, m.calibration.world_from_sensor)
+        self.placed_sets += bool(np.isfinite(unified.positions_m).all(axis=1).any())
+        facing = [m for m in present if m.sensor in unified.facing]
+        if len(facing) >= 2:
+            joints, states, valid = _world_joints(facing)
+            tracked = (states == TrackingState.TRACKED) & valid[:, None]
+            self.disagreements_m.append(set_disagreement_m(joints, tracked))
+
+    def warnings(self) -> list[str]:
+        """The loud checks' verdicts on what was fused (kinectd.fusion.rig_checks)."""
+        source = ", ".join(map(str, self.request.recordings))
+        found = pose_warnings(self.poses)
+        measured = [v for v in self.disagreements_m if np.isfinite(v)]
+        disagreement = disagreement_warning(
+            median_disagreement_m(measured), measured_over=f"{len(measured)} frame sets"
+        )
+        if disagreement is not None:
+            found.append(disagreement)
+        if self.seq == 0:
+            found.append("no frame set was fused: the recording has no frames of its sensors")
+        elif self.placed_sets == 0:
+            found.append(f"all {self.seq} frame sets fused to nothing (no joint placed)")
+        return [f"{source}: {w}" for w in found]
 
     def _baselines(
         self, unified: UnifiedSkeleton, matched: MatchedSet, lifted: _Lifted
@@ -525,4 +564,15 @@ def run_fuse(
             ticker.add()
     elapsed_s = time.perf_counter() - started
     comparison = job.comparison if live_stats is not None else None
-    return FuseResult(job.seq, inputs.frames_read, inputs.bad, elapsed_s, live_stats, comparison)
+    warnings = job.warnings()
+    for warning in warnings:
+        log.warning("%s", warning)
+    return FuseResult(
+        job.seq,
+        inputs.frames_read,
+        inputs.bad,
+        elapsed_s,
+        live_stats,
+        comparison,
+        tuple(warnings),
+    )

@@ -24,10 +24,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
+import numpy as np
+import numpy.typing as npt
+
 from kinectd.clock import Clock
 from kinectd.config import SyncClock
 from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.params import FusionParams, Weights, needs_depth_images
+from kinectd.fusion.rig_checks import pose_warnings
 from kinectd.fusion.types import SkeletonFlag, UnifiedSkeleton
 from kinectd.protocol.codec import ProtocolError, decode, encode
 from kinectd.protocol.images import DEPTH_PREFIX, image_from_envelope
@@ -182,6 +186,8 @@ class FusionService:
         self._receipts = Receipts(len(sensors))
         self._stages = StageWindow(round(params.health.window_s * 1e9))
         self.bad_messages: Counter[str] = Counter()
+        self._poses: dict[str, npt.NDArray[np.float64]] = {}  # each sensor's newest pose
+        self.pose_warnings: list[str] = []
         # Everything the inbox delivered, good or bad: what the captures cost the link.
         self.inbox_messages = 0
         self.inbox_bytes = 0
@@ -262,6 +268,7 @@ class FusionService:
         if problem is not None:
             self.bad_messages[problem] += 1
             return
+        self._note_pose(frame)
         now_ns = self._clock.monotonic_ns()
         if self._sources.observe(frame.sensor, frame.seq, now_ns) and (
             self._sources.switches(frame.sensor) == 1
@@ -272,6 +279,22 @@ class FusionService:
         self._receipts.add(frame, now_ns, self._capture_offset_ns(frame, stamp_ns, now_ns))
         self._ready += self._matcher.push(frame.sensor, stamp_ns, frame, self._sync_now_ns(now_ns))
         self._log_reanchor(frame.sensor)
+
+    def _note_pose(self, frame: FrameMessage) -> None:
+        """Check the rig's poses (kinectd.fusion.rig_checks) once every sensor has sent one,
+        and again whenever one changes; say so once per new verdict."""
+        pose = frame.calibration.world_from_sensor
+        known = self._poses.get(frame.sensor)
+        if known is not None and np.array_equal(known, pose):
+            return
+        self._poses[frame.sensor] = pose
+        if len(self._poses) < len(self._sensors):
+            return
+        warnings = pose_warnings(self._poses)
+        for warning in warnings:
+            if warning not in self.pose_warnings:
+                log.warning("%s", warning)
+        self.pose_warnings = warnings
 
     def _on_image(self, parts: list[memoryview]) -> None:
         try:
@@ -450,6 +473,8 @@ class FusionService:
             "bad_messages": dict(self.bad_messages),
             "inbox": {"messages": self.inbox_messages, "bytes": self.inbox_bytes},
             "second_publishers": {n: self._sources.switches(n) for n in self._sensors},
+            # The rig's poses look uncalibrated (kinectd.fusion.rig_checks); [] when fine.
+            "pose_warnings": list(self.pose_warnings),
             # Of the sets fused: held (not a fit to their measurements), predicted, fitted
             # without a facing sensor, new tracks, failed fits (docs/protocol.md, flags).
             "skeletons": {k: self.skeleton_counts[k] for k in ("held", *_COUNTED_FLAGS)},
