@@ -112,7 +112,13 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Session:
     _wait_open(recorders[1], compact)
     with log.open("ab") as log_file:
         run = subprocess.Popen(
-            [sys.executable, "-m", "kinectd", "run", "--config", str(config_path), "--once"],
+            # The takes start 10 s on: on a loaded machine every process (the worker last) can
+            # take seconds to start, and the recorders must be connected to it before its
+            # first skeleton for the live sets to be rebuilt from the start.
+            [
+                *(sys.executable, "-m", "kinectd", "run", "--config", str(config_path)),
+                *("--once", "--start-delay-s", "10"),
+            ],
             stderr=log_file,
         )
     try:

@@ -104,6 +104,13 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     run.add_argument("--fast", action="store_true", help="replay/sim as fast as possible")
     run.add_argument("--once", action="store_true", help="replay/sim without looping")
     run.add_argument(
+        "--start-delay-s",
+        type=float,
+        default=RUN_START_DELAY_S,
+        help=f"replay/sim sensors start their takes this long after launch, once every "
+        f"process (and a recorder started before) is connected (default {RUN_START_DELAY_S:g})",
+    )
+    run.add_argument(
         "--fakenect",
         action="append",
         default=[],
@@ -305,7 +312,10 @@ def _run(args: argparse.Namespace) -> int:
         dumps[sensor] = Path(folder)
     # Every replayed or simulated sensor starts its take at the same instant, once all
     # children have had time to start.
-    epoch_ns = time.monotonic_ns() + round(RUN_START_DELAY_S * 1e9)
+    if not 0.0 <= args.start_delay_s <= 600.0:
+        log.error("--start-delay-s %g: expected 0-600 seconds", args.start_delay_s)
+        return 2
+    epoch_ns = time.monotonic_ns() + round(args.start_delay_s * 1e9)
     cfg = _config(args.config)
     # Resolved as the capture processes resolve them (_capture).
     replayed = [
