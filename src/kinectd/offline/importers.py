@@ -18,14 +18,23 @@ Formats:
   one file per camera of a take (``SsssCcccPpppRrrrAaaa.skeleton``). Per frame: the body
   count, then per body a line of 10 values (id, 6 flags, lean x y, tracking state), the
   joint count, and a line per joint of 12 values (x y z in camera space, depth and colour
-  pixels, orientation w x y z, tracking state). The body kept is the one tracked in the
-  previous frame, else the first; joints are mapped onto Kinect v1
-  (``kinectd.skeleton.mapping``). No timestamps: the cameras recorded together at 30 fps,
-  frame i of each is stamped i periods (the metadata says so).
+  pixels, orientation w x y z, tracking state). Bodies (:class:`BodyChoice`): by default the
+  body kept is the one tracked in the previous frame, else the first, and the take's notes
+  count the frames that had other bodies; ``--body N`` keeps the N-th distinct body id (by
+  first appearance); ``--body all`` makes each body its own track ``<camera>-b<k>``. Joints
+  are mapped onto Kinect v1 (``kinectd.skeleton.mapping``). No timestamps: the cameras
+  recorded together at 30 fps, frame i of each is stamped i periods (the metadata says so).
 - ``csv``: a documented plain table any tool can write: a header line
   ``time_s,sensor,joint,x_m,y_m,z_m,state``, then one row per joint and frame (``joint`` a
   Kinect v1 joint name, coordinates in the sensor's skeleton space, ``state`` 0/1/2). Rows
   of one sensor with the same ``time_s`` are one frame; missing joints are not tracked.
+  Negative times are allowed: the whole take is shifted so its first time is 0 (the
+  metadata's ``time_shift_s`` and the take's notes say by how much).
+- ``wide-csv`` and ``k4abt`` (a row per frame with per-joint columns; the Azure Kinect Body
+  Tracking offline processor's JSON) are read by :mod:`kinectd.offline.import_tables`.
+
+:func:`write_take` writes to a temporary file beside the output and renames it when done, so
+an error never leaves a partial recording (nor replaces an existing one).
 
 The sensors' poses are unknown: frames carry identity extrinsics, and ``kinectd calibrate
 skeleton`` finds them. Bad input raises :class:`TakeImportError` naming the file, line and field.
@@ -35,10 +44,14 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import math
+import os
 import re
-from collections.abc import Sequence
-from dataclasses import dataclass
+import secrets
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from pathlib import Path
 
@@ -64,6 +77,7 @@ from kinectd.skeleton.topologies import KINECT_V2
 from kinectd.skeleton.topology import KINECT_V1
 
 FloatArray = npt.NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 FRAME_PERIOD_NS = 33_333_333
 _NW_UCLA_NAME = re.compile(r"(a\d+_s\d+_e\d+)_(v\d+)\.json")
@@ -84,9 +98,69 @@ class SensorTrack:
 
 @dataclass(frozen=True)
 class ImportedTake:
+    """A take read from files: per sensor (track name) its frames.
+
+    ``notes`` are what the import did that the user should hear of (bodies skipped, a time
+    shift): the command prints them and :func:`write_take` keeps them in the metadata
+    (``notes``, joined by "; "). ``metadata`` holds further recording metadata keys.
+    """
+
     source: str
     alignment: str
     sensors: dict[str, SensorTrack]
+    notes: tuple[str, ...] = ()
+    metadata: Mapping[str, str] = field(default_factory=dict)
+
+
+class BodyMode(Enum):
+    """Which of several people in a file is imported."""
+
+    FOLLOW = "follow"  # ntu's default: the body tracked in the previous frame, else the first
+    INDEX = "index"  # one body: the N-th (what N means is the format's, see BodyChoice)
+    ALL = "all"  # every body, each as its own track <sensor>-b<k>
+
+
+@dataclass(frozen=True)
+class BodyChoice:
+    """``--body``: ``N`` (an index >= 0) or ``all``; what N counts is the format's: ntu and
+    k4abt the N-th distinct body id by first appearance, wide-csv the ``body_idx`` value."""
+
+    mode: BodyMode
+    index: int = 0
+
+    @classmethod
+    def parse(cls, text: str) -> BodyChoice:
+        if text.strip().lower() == "all":
+            return cls(BodyMode.ALL)
+        try:
+            index = int(text)
+        except ValueError:
+            index = -1
+        if index < 0:
+            raise TakeImportError(f"--body: expected an index >= 0 or 'all', got {text!r}")
+        return cls(BodyMode.INDEX, index)
+
+
+def body_track_name(sensor: str, body: int) -> str:
+    """The track of one body under ``--body all``. A '-' rather than a '.': sensor names in a
+    rig config are letters, digits, '_' and '-' only, and ``calibrate skeleton`` writes one."""
+    return f"{sensor}-b{body}"
+
+
+def shifted_to_zero(take: ImportedTake, why: str) -> ImportedTake:
+    """The take with every stamp moved so that its first one is 0 (noted, with ``why``, and in
+    the metadata as ``time_shift_s``: the time, in the file's clock, of the new 0)."""
+    first = min((int(t.times_ns[0]) for t in take.sensors.values() if len(t.times_ns)), default=0)
+    if first == 0:
+        return take
+    sensors = {n: replace(t, times_ns=t.times_ns - first) for n, t in take.sensors.items()}
+    note = f"times shifted by {-first / 1e9:+.6f} s so the take starts at 0 ({why})"
+    return replace(
+        take,
+        sensors=sensors,
+        notes=(*take.notes, note),
+        metadata={**take.metadata, "time_shift_s": f"{-first / 1e9:.9f}"},
+    )
 
 
 class NwUclaAlignment(Enum):
@@ -177,8 +251,9 @@ def _nw_ucla_skeletons(path: Path) -> FloatArray:
     return out
 
 
-def load_ntu(paths: Sequence[Path]) -> ImportedTake:
-    """The cameras of one NTU RGB+D take (one ``.skeleton`` file per camera)."""
+def load_ntu(paths: Sequence[Path], body: BodyChoice | None = None) -> ImportedTake:
+    """The cameras of one NTU RGB+D take (one ``.skeleton`` file per camera); ``body``: which
+    body of each file (default: the one followed through the file, see the module text)."""
     takes: dict[str, list[tuple[str, Path]]] = {}
     for path in paths:
         m = _NTU_NAME.fullmatch(path.name)
@@ -190,39 +265,92 @@ def load_ntu(paths: Sequence[Path]) -> ImportedTake:
             f"files of different takes ({', '.join(sorted(takes))}): import one take at a time"
         )
     ((take, cameras),) = takes.items()
+    choice = body or BodyChoice(BodyMode.FOLLOW)
     mapping = mapping_to_kinect_v1(KINECT_V2)
     sensors = {}
+    notes = []
     for camera, path in sorted(cameras):
-        joints_v2, states_v2 = _ntu_frames(path)
-        joints, states = to_kinect_v1(joints_v2, states_v2, mapping)
-        times = (np.arange(len(joints)) * FRAME_PERIOD_NS).astype(np.int64)
-        sensors[camera] = SensorTrack(times, joints, states)
+        frames = _ntu_bodies(path)
+        tracks, note = _ntu_chosen(frames, choice, camera, path)
+        if note:
+            notes.append(note)
+            log.info("%s", note)
+        times = (np.arange(len(frames)) * FRAME_PERIOD_NS).astype(np.int64)
+        for name, (joints_v2, states_v2) in tracks.items():
+            joints, states = to_kinect_v1(joints_v2, states_v2, mapping)
+            sensors[name] = SensorTrack(times, joints, states)
     counts = ", ".join(f"{c} {len(t.times_ns)}" for c, t in sensors.items())
     alignment = f"no timestamps: frame i of every camera at i / 30 s (frames: {counts})"
-    return ImportedTake(f"ntu {take}", alignment, sensors)
+    return ImportedTake(f"ntu {take}", alignment, sensors, tuple(notes))
 
 
-def _ntu_frames(path: Path) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
-    """(T, 25, 3) joints and (T, 25) states of the body followed through the file."""
+_NtuBody = tuple[str, FloatArray, npt.NDArray[np.uint8]]
+_NtuTrack = tuple[FloatArray, npt.NDArray[np.uint8]]
+
+
+def _ntu_bodies(path: Path) -> list[list[_NtuBody]]:
+    """Per frame, its bodies (id, (25, 3) joints, (25,) states) in the file's order."""
     try:
         tokens = _Tokens(path, path.read_text().split("\n"))
     except OSError as exc:
         raise TakeImportError(f"{path}: cannot read ({exc})") from exc
     frames = tokens.integer("frame count")
-    joints = np.full((frames, 25, 3), np.nan)
-    states = np.zeros((frames, 25), dtype=np.uint8)
-    followed: str | None = None
-    for f in range(frames):
-        bodies = [_ntu_body(tokens) for _ in range(tokens.integer("body count"))]
-        if not bodies:
-            continue
-        chosen = next((b for b in bodies if b[0] == followed), bodies[0])
-        followed = chosen[0]
-        joints[f], states[f] = chosen[1], chosen[2]
+    return [[_ntu_body(tokens) for _ in range(tokens.integer("body count"))] for _ in range(frames)]
+
+
+def _ntu_chosen(
+    frames: list[list[_NtuBody]], choice: BodyChoice, camera: str, path: Path
+) -> tuple[dict[str, _NtuTrack], str]:
+    """The tracks ``choice`` keeps of one file (track name -> joints, states) and a note on
+    the bodies left out (empty when there were none)."""
+    ids = list(dict.fromkeys(b[0] for bodies in frames for b in bodies))
+    if choice.mode is BodyMode.FOLLOW:
+        chosen, followed = [], None
+        for bodies in frames:
+            pick = next((b for b in bodies if b[0] == followed), bodies[0] if bodies else None)
+            followed = pick[0] if pick else followed
+            chosen.append(pick)
+        others = sum(1 for bodies, pick in zip(frames, chosen, strict=True) if len(bodies) > 1)
+        note = (
+            f"{path.name}: {len(ids)} body ids; kept the body followed from frame to frame, "
+            f"{others} of {len(frames)} frames had other bodies (skipped; --body N or all)"
+            if others
+            else ""
+        )
+        return {camera: _ntu_track(chosen)}, note
+    if choice.mode is BodyMode.ALL:
+        tracks = {
+            body_track_name(camera, k): _ntu_track(
+                [next((b for b in bodies if b[0] == body_id), None) for bodies in frames]
+            )
+            for k, body_id in enumerate(ids)
+        }
+        return tracks, (f"{path.name}: {len(ids)} bodies, one track each" if len(ids) > 1 else "")
+    if choice.index >= len(ids):
+        raise TakeImportError(
+            f"{path}: --body {choice.index}, but the file has {len(ids)} distinct body ids"
+        )
+    wanted = ids[choice.index]
+    chosen = [next((b for b in bodies if b[0] == wanted), None) for bodies in frames]
+    others = sum(1 for bodies in frames if any(b[0] != wanted for b in bodies))
+    note = (
+        f"{path.name}: kept body {choice.index} (id {wanted}) of {len(ids)}; "
+        f"{others} of {len(frames)} frames had other bodies (skipped)"
+    )
+    return {camera: _ntu_track(chosen)}, note
+
+
+def _ntu_track(chosen: Sequence[_NtuBody | None]) -> _NtuTrack:
+    """(T, 25, 3) joints and (T, 25) states: NaN / not tracked where the body is absent."""
+    joints = np.full((len(chosen), 25, 3), np.nan)
+    states = np.zeros((len(chosen), 25), dtype=np.uint8)
+    for f, body in enumerate(chosen):
+        if body is not None:
+            joints[f], states[f] = body[1], body[2]
     return joints, states
 
 
-def _ntu_body(tokens: _Tokens) -> tuple[str, FloatArray, npt.NDArray[np.uint8]]:
+def _ntu_body(tokens: _Tokens) -> _NtuBody:
     info = tokens.fields(10, "body line")
     count = tokens.integer("joint count")
     if count != 25:
@@ -291,7 +419,11 @@ def load_csv(path: Path) -> ImportedTake:
     if not frames:
         raise TakeImportError(f"{path}: no rows")
     sensors = {name: _csv_track(by_time) for name, by_time in sorted(frames.items())}
-    return ImportedTake(f"csv {path.name}", "timestamps from the file's time_s", sensors)
+    take = ImportedTake(f"csv {path.name}", "timestamps from the file's time_s", sensors)
+    if min(int(t.times_ns[0]) for t in sensors.values()) < 0:
+        # A recording's stamps are unsigned: a take whose clock starts before 0 starts at 0.
+        take = shifted_to_zero(take, "the file has negative times")
+    return take
 
 
 def _csv_row(
@@ -329,15 +461,43 @@ def _csv_track(by_time: dict[float, dict[int, tuple[float, float, float, int]]])
     return SensorTrack(np.rint(np.asarray(times) * 1e9).astype(np.int64), joints, states)
 
 
+FRAME_INDEX_NOTE = "row order, not a device counter: info counts drops from host_ts_ns gaps"
+"""The metadata ``frame_index`` of an imported take (kinectd.offline.info reads it)."""
+
+
 def write_take(take: ImportedTake, out: Path, progress: Progress | None = None) -> int:
     """Write the take as a kinectd recording; the number of frames written (``progress``
-    counts them)."""
+    counts them). The file is written beside ``out`` under a temporary name and renamed to
+    ``out`` at the end; on any error the temporary file is removed and ``out`` untouched."""
+    with _replacing(out) as partial:
+        return _write_take(take, partial, progress)
+
+
+@contextmanager
+def _replacing(out: Path) -> Iterator[Path]:
+    """A temporary path beside ``out`` (same directory, so the rename is atomic) that becomes
+    ``out`` when the block succeeds and is deleted when it raises."""
+    # Not mkstemp: its file is 0600, and the recording should get the umask's mode.
+    partial = out.with_name(f".{out.name}.{os.getpid()}-{secrets.token_hex(4)}.partial")
+    try:
+        yield partial
+        os.replace(partial, out)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+
+
+def _write_take(take: ImportedTake, out: Path, progress: Progress | None) -> int:
     metadata = {
         "generator": f"kinectd {__version__} import",
         "source": take.source,
         "alignment": take.alignment,
         "sensors": ",".join(take.sensors),
+        "frame_index": FRAME_INDEX_NOTE,
+        **take.metadata,
     }
+    if take.notes:
+        metadata["notes"] = "; ".join(take.notes)
     unknown_pose = SensorCalibration()  # identity: kinectd calibrate skeleton finds the poses
     events: list[tuple[int, str, int]] = sorted(
         (int(ts), name, i)
