@@ -18,6 +18,7 @@ from kinectd import __version__, cli_live
 
 if TYPE_CHECKING:
     from kinectd.config import Config
+    from kinectd.offline.importers import ImportedTake
     from kinectd.offline.live_sets import LiveComparison, LiveSetStats
 
 log = logging.getLogger("kinectd")
@@ -160,9 +161,16 @@ def _add_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
 
 def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     imp = sub.add_parser("import", help="skeleton recordings made elsewhere -> a kinectd recording")
-    imp.add_argument("format", choices=["nw-ucla", "ntu", "csv"], help="the input's format")
     imp.add_argument(
-        "files", type=Path, nargs="+", help="nw-ucla / ntu: one file per sensor of a take"
+        "format",
+        choices=["nw-ucla", "ntu", "csv", "wide-csv", "k4abt"],
+        help="the input's format (docs/recording.md)",
+    )
+    imp.add_argument(
+        "files",
+        type=Path,
+        nargs="+",
+        help="nw-ucla / ntu / wide-csv / k4abt: one file per sensor of a take; csv: one file",
     )
     imp.add_argument("--out", type=Path, required=True, help="the recording to write (.mcap)")
     imp.add_argument(
@@ -171,6 +179,40 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         default="motion",
         help="nw-ucla (no timestamps): place the views by the body's motion (default) or "
         "stretch every view over the same interval",
+    )
+    imp.add_argument(
+        "--body",
+        default=None,
+        metavar="N|all",
+        help="ntu / wide-csv / k4abt: which person: N (default: wide-csv / k4abt body 0, ntu "
+        "the body followed), or all (each its own track SENSOR-bN)",
+    )
+    imp.add_argument(
+        "--sensor",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="wide-csv / k4abt: the sensor of each file, once per file in order (default: the "
+        "file stems)",
+    )
+    table = imp.add_argument_group("wide-csv")
+    table.add_argument(
+        "--topology",
+        choices=["kinect_v1", "kinect_v2", "azure", "nite"],
+        default="kinect_v1",
+        help="the joints' skeleton (default kinect_v1)",
+    )
+    table.add_argument("--units", choices=["m", "mm"], default="m", help="default m")
+    table.add_argument(
+        "--axes",
+        choices=["kinect", "k4a", "opencv", "openni"],
+        default="kinect",
+        help="kinect: x left, y up, z forward (default); k4a / opencv: x right, y down, z "
+        "forward; openni: x right, y up, z forward",
+    )
+    table.add_argument("--sep", default=",", help="the field separator (default ','; '\\t': tab)")
+    table.add_argument(
+        "--time-unit", choices=["s", "ms", "us", "ns"], default="s", help="default s"
     )
 
     cal = sub.add_parser("calibrate", help="the sensors' poses from a recording")
@@ -646,36 +688,88 @@ def _calibrate_board(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from kinectd.offline.importers import (
-        NwUclaAlignment,
-        TakeImportError,
-        load_csv,
-        load_ntu,
-        load_nw_ucla,
-        write_take,
-    )
+    from kinectd.offline.importers import TakeImportError, with_clock_offsets, write_take
     from kinectd.progress import terminal_progress
 
+    misuse = _import_misuse(args)
+    if misuse:
+        log.error("import %s: %s", args.format, misuse)
+        return 2
     try:
-        if args.format == "nw-ucla":
-            take = load_nw_ucla(args.files, NwUclaAlignment(args.align))
-        elif args.format == "ntu":
-            take = load_ntu(args.files)
-        elif len(args.files) == 1:
-            take = load_csv(args.files[0])
-        else:
-            log.error("csv: one file (it holds every sensor)")
-            return 2
+        take = with_clock_offsets(_load_take(args))
     except TakeImportError as exc:
         log.error("nothing written: %s", exc)
         return 1
     with terminal_progress("import") as progress:
         frames = write_take(take, args.out, progress)
-    sys.stdout.write(
+    lines = [
         f"{args.out}: {frames} frames of {len(take.sensors)} sensors "
-        f"({', '.join(take.sensors)}) from {take.source}; {take.alignment}\n"
-    )
+        f"({', '.join(take.sensors)}) from {take.source}; {take.alignment}"
+    ]
+    lines += [f"  {note}" for note in take.notes]
+    sys.stdout.write("\n".join(lines) + "\n")
     return 0
+
+
+def _import_misuse(args: argparse.Namespace) -> str:
+    """Why the options do not fit the format ('' when they do): none is silently ignored."""
+    table_options = ("topology", "units", "axes", "sep", "time_unit")
+    defaults = {
+        "topology": "kinect_v1",
+        "units": "m",
+        "axes": "kinect",
+        "sep": ",",
+        "time_unit": "s",
+    }
+    if args.format == "csv" and len(args.files) != 1:
+        return "one file (it holds every sensor)"
+    if args.sensor and args.format not in ("wide-csv", "k4abt"):
+        return "--sensor is for wide-csv and k4abt (the other formats name their sensors)"
+    if args.body is not None and args.format not in ("ntu", "wide-csv", "k4abt"):
+        return "--body is for ntu, wide-csv and k4abt"
+    if args.format != "wide-csv":
+        given = [o for o in table_options if getattr(args, o) != defaults[o]]
+        if given:
+            return f"--{given[0].replace('_', '-')} is for wide-csv"
+    return ""
+
+
+def _load_take(args: argparse.Namespace) -> ImportedTake:
+    from kinectd.offline.import_tables import (
+        TOPOLOGY_CHOICES,
+        Axes,
+        TimeUnit,
+        Units,
+        WideCsvFormat,
+        load_k4abt,
+        load_wide_csv,
+    )
+    from kinectd.offline.importers import (
+        BodyChoice,
+        NwUclaAlignment,
+        load_csv,
+        load_ntu,
+        load_nw_ucla,
+    )
+
+    body = BodyChoice.parse(args.body) if args.body is not None else None
+    if args.format == "nw-ucla":
+        return load_nw_ucla(args.files, NwUclaAlignment(args.align))
+    if args.format == "ntu":
+        return load_ntu(args.files, body)
+    if args.format == "csv":
+        return load_csv(args.files[0])
+    if args.format == "k4abt":
+        return load_k4abt(args.files, args.sensor, body)
+    sep = "\t" if args.sep in ("\\t", "tab") else args.sep
+    fmt = WideCsvFormat(
+        topology=TOPOLOGY_CHOICES[args.topology],
+        units=Units(args.units),
+        axes=Axes(args.axes),
+        sep=sep,
+        time_unit=TimeUnit(args.time_unit),
+    )
+    return load_wide_csv(args.files, args.sensor, fmt, body)
 
 
 def _calibrate_icp(args: argparse.Namespace) -> int:

@@ -75,6 +75,7 @@ from kinectd.skeleton.mapping import mapping_to_kinect_v1, to_kinect_v1
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topologies import KINECT_V2
 from kinectd.skeleton.topology import KINECT_V1
+from kinectd.sync.motion_offsets import estimate_clock_offsets
 
 FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -149,7 +150,7 @@ def body_track_name(sensor: str, body: int) -> str:
 
 def shifted_to_zero(take: ImportedTake, why: str) -> ImportedTake:
     """The take with every stamp moved so that its first one is 0 (noted, with ``why``, and in
-    the metadata as ``time_shift_s``: the time, in the file's clock, of the new 0)."""
+    the metadata as ``time_shift_s``: what was added to every stamp)."""
     first = min((int(t.times_ns[0]) for t in take.sensors.values() if len(t.times_ns)), default=0)
     if first == 0:
         return take
@@ -459,6 +460,49 @@ def _csv_track(by_time: dict[float, dict[int, tuple[float, float, float, int]]])
             joints[t, index] = (x, y, z)
             states[t, index] = state
     return SensorTrack(np.rint(np.asarray(times) * 1e9).astype(np.int64), joints, states)
+
+
+def with_clock_offsets(take: ImportedTake) -> ImportedTake:
+    """The take with each sensor's clock offset to the first sensor, estimated from the body's
+    motion (:mod:`kinectd.sync.motion_offsets`), in its metadata (``clock_offset_ms.<name>``,
+    ``unknown`` where it cannot be estimated; ``clock_offset_correlation.<name>``) and notes.
+    The stamps are not changed. Under ``--body all`` (metadata ``body`` = ``all``) each body's
+    tracks are compared with the first track of the same body: other people move otherwise.
+    """
+    groups: dict[str, list[str]] = {}
+    for name in take.sensors:
+        person = name.rsplit("-b", 1)[-1] if take.metadata.get("body") == "all" else ""
+        groups.setdefault(person, []).append(name)
+    metadata = dict(take.metadata)
+    texts = []
+    for names in groups.values():
+        if len(names) < 2:
+            continue
+        tracks = {n: (take.sensors[n].times_ns, take.sensors[n].joints_m) for n in names}
+        reference = names[0]
+        for name, offset in estimate_clock_offsets(tracks).items():
+            if name == reference:
+                metadata[f"clock_offset_ms.{name}"] = "0.00"
+                continue
+            if offset is None:
+                metadata[f"clock_offset_ms.{name}"] = "unknown"
+                texts.append(f"{name} unknown (the motion overlaps too little)")
+                continue
+            metadata[f"clock_offset_ms.{name}"] = f"{offset.offset_ms:.2f}"
+            metadata[f"clock_offset_correlation.{name}"] = f"{offset.correlation:.3f}"
+            doubt = "" if offset.reliable else ", unreliable: too little or periodic motion"
+            texts.append(
+                f"{name} {offset.offset_ms:+.1f} ms vs {reference} (correlation "
+                f"{offset.correlation:.2f}{doubt})"
+            )
+    if not texts:
+        return take
+    metadata["clock_offsets"] = (
+        "estimated from the body's motion (kinectd.sync.motion_offsets), not applied: a "
+        "sensor's stamp minus the reference's for the same instant"
+    )
+    note = f"clock offsets (not applied): {'; '.join(texts)}"
+    return replace(take, notes=(*take.notes, note), metadata=metadata)
 
 
 FRAME_INDEX_NOTE = "row order, not a device counter: info counts drops from host_ts_ns gaps"
