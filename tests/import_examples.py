@@ -22,6 +22,7 @@ committed files are what this writes.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +47,7 @@ NONE_FRAMES = range(60, 70)  # master: FOOT_RIGHT confidence NONE
 BYSTANDER_FRAMES = range(30, 45)  # master: a second body
 
 _V1 = {name: i for i, name in enumerate(KINECT_V1.joints)}
-_AZURE_FROM_V1 = {
+AZURE_FROM_V1 = {
     "PELVIS": "HipCenter",
     "SPINE_NAVEL": "Spine",
     "NECK": "ShoulderCenter",
@@ -77,13 +78,13 @@ def squat_motion(frames: int, phase_s: float = 0.0) -> FloatArray:
     out[:, knees, 1] -= dip[:, None] / 2
     forward = heading_of(joints)
     out[:, knees] += forward[:, None] * dip[:, None, None] * 0.6
-    return out
+    return np.asarray(out, dtype=np.float64)
 
 
 def azure_joints(v1: FloatArray) -> FloatArray:
     """(T, 32, 3) Azure Kinect joints from (T, 20, 3) Kinect v1 joints (same frame)."""
     out = np.zeros((len(v1), AZURE_KINECT.num_joints, 3))
-    for azure, name in _AZURE_FROM_V1.items():
+    for azure, name in AZURE_FROM_V1.items():
         out[:, AZURE_KINECT.index(azure)] = v1[:, _V1[name]]
     j = {n: v1[:, i] for n, i in _V1.items()}
     forward = heading_of(v1)
@@ -97,7 +98,10 @@ def azure_joints(v1: FloatArray) -> FloatArray:
     put("SPINE_CHEST", j["Spine"] + 0.6 * (j["ShoulderCenter"] - j["Spine"]))
     for side, sign in (("LEFT", 1.0), ("RIGHT", -1.0)):
         s = side.title()
-        put(f"CLAVICLE_{side}", j["ShoulderCenter"] + 0.35 * (j[f"Shoulder{s}"] - j["ShoulderCenter"]))
+        put(
+            f"CLAVICLE_{side}",
+            j["ShoulderCenter"] + 0.35 * (j[f"Shoulder{s}"] - j["ShoulderCenter"]),
+        )
         put(f"HANDTIP_{side}", j[f"Hand{s}"] + 0.8 * (j[f"Hand{s}"] - j[f"Wrist{s}"]))
         put(f"THUMB_{side}", 0.5 * (j[f"Wrist{s}"] + j[f"Hand{s}"]) + 0.03 * forward)
         put(f"EYE_{side}", j["Head"] + 0.07 * forward + 0.03 * sign * left + 0.03 * up)
@@ -236,4 +240,4 @@ if __name__ == "__main__":
     DATA.mkdir(exist_ok=True)
     for name, text in example_files().items():
         (DATA / name).write_text(text)
-        print(f"{DATA / name}: {len(text)} bytes")
+        sys.stdout.write(f"{DATA / name}: {len(text)} bytes\n")

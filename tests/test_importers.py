@@ -205,3 +205,53 @@ def test_ntu_errors_name_the_file_and_line(tmp_path: Path) -> None:
     other.write_text("0\n")
     with pytest.raises(TakeImportError, match="files of different takes"):
         load_ntu([bad, other])
+
+
+def _two_people(tmp_path: Path) -> tuple[Path, list[np.ndarray], np.ndarray]:
+    rng = np.random.default_rng(8)
+    actor = [rng.normal(size=(25, 3)).round(5) for _ in range(4)]
+    stranger = rng.normal(size=(25, 3)).round(5)
+    tracked = np.full(25, 2)
+    frames = [
+        [("101", actor[0], tracked)],
+        [("101", actor[1], tracked), ("202", stranger, tracked)],
+        [("202", stranger, tracked), ("101", actor[2], tracked)],
+        [("101", actor[3], tracked)],
+    ]
+    return _ntu_file(tmp_path / "S001C001P001R001A001.skeleton", frames), actor, stranger
+
+
+def test_ntu_default_keeps_the_followed_body_and_says_how_many_frames_had_others(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, actor, _ = _two_people(tmp_path)
+    out = tmp_path / "ntu.mcap"
+    assert main(["import", "ntu", str(path), "--out", str(out)]) == 0
+    assert "2 body ids; kept the body followed from frame to frame, 2 of 4 frames had other" in (
+        capsys.readouterr().out
+    )
+    frames = _frames(out)["C001"]
+    np.testing.assert_allclose(frames[2].joints_m[0], actor[2][0], atol=1e-6)
+    assert "2 of 4 frames had other bodies" in read_metadata(out)["notes"]
+
+
+def test_ntu_body_n_keeps_the_nth_body_id_and_all_makes_a_track_each(tmp_path: Path) -> None:
+    from kinectd.config import SensorConfig, SensorDriver
+    from kinectd.offline.calibrate import config_rows
+    from kinectd.offline.importers import BodyChoice, load_ntu
+
+    path, actor, stranger = _two_people(tmp_path)
+    take = load_ntu([path], BodyChoice.parse("1"))
+    track = take.sensors["C001"]
+    np.testing.assert_allclose(track.joints_m[1, 0], stranger[0])
+    assert (track.states[[0, 3]] == 0).all()  # the stranger is not in frames 0 and 3
+    assert "kept body 1 (id 202) of 2; 4 of 4 frames had other bodies" in take.notes[0]
+    every = load_ntu([path], BodyChoice.parse("all"))
+    assert list(every.sensors) == ["C001-b0", "C001-b1"]
+    np.testing.assert_allclose(every.sensors["C001-b0"].joints_m[3, 0], actor[3][0])
+    for name in every.sensors:  # a rig config (calibrate skeleton writes one) takes the names
+        SensorConfig(name, SensorDriver.REPLAY, world_from_sensor=config_rows(np.eye(4)))
+    with pytest.raises(TakeImportError, match="--body 2, but the file has 2 distinct body ids"):
+        load_ntu([path], BodyChoice.parse("2"))
+    with pytest.raises(TakeImportError, match="--body: expected an index >= 0 or 'all'"):
+        BodyChoice.parse("-1")

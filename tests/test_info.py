@@ -61,3 +61,42 @@ def test_info_cli_prints_every_topic_and_reports_truncation(
     cut.write_bytes(data[: len(data) // 2])
     assert main(["info", str(cut)]) == 0
     assert "truncated: readable up to byte" in capsys.readouterr().out
+
+
+def test_stamp_gaps_count_the_frames_lost_between_them() -> None:
+    from kinectd.offline.info import stamp_gap_drops
+
+    period = 33_333_333
+    stamps = [i * period for i in (0, 1, 2, 4, 5, 8, 9, 10)]  # 66 ms, then 100 ms
+    assert stamp_gap_drops(stamps) == 1 + 2
+    jitter = [0, 33_000_000, 70_000_000, 99_000_000, 134_000_000]  # 37 ms steps: no drop
+    assert stamp_gap_drops(jitter) == 0
+    assert stamp_gap_drops([5]) == 0
+
+
+def test_info_counts_an_imported_takes_drops_from_its_host_stamps(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An import numbers its rows 0, 1, 2, ...: its 66 ms gaps are drops all the same."""
+    import numpy as np
+
+    from kinectd.offline.importers import ImportedTake, SensorTrack, write_take
+
+    kept = np.array([i for i in range(30) if i not in (10, 20, 21)])
+    times = (kept * 33_333_333).astype(np.int64)
+    track = SensorTrack(times, np.zeros((len(kept), 20, 3)), np.full((len(kept), 20), 2, np.uint8))
+    out = tmp_path / "take.mcap"
+    write_take(ImportedTake("test", "stamps", {"k0": track}), out)
+    counter = recording_info(out).sensors["k0"]
+    assert counter.index_dropped == 0  # the indices count rows
+    assert counter.dropped == 3
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "3 (10.0 %)*" in text
+    assert "from host_ts_ns steps over 1.5 periods" in text
+
+
+def test_a_live_recordings_drops_still_come_from_its_frame_indices(recording: Path) -> None:
+    counter = recording_info(recording).sensors["k0"]
+    assert not counter.by_stamps
+    assert counter.dropped == counter.index_dropped

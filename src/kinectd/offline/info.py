@@ -4,7 +4,11 @@ each sensor, the common span; kinectd.recording.session says when files are not 
 
 Drops are counted from the device's frame counter: a ``frame.<sensor>`` message carries
 ``frame_index``, which skips the frames the sensor or the host lost, so the gaps between
-consecutive indices are the frames that never reached the recording.
+consecutive indices are the frames that never reached the recording. Where the indices say
+nothing (an imported take numbers its rows: metadata ``frame_index`` says so, or an older
+import's ``generator`` ends in ``import``), drops are counted from ``host_ts_ns`` instead: a
+step of more than 1.5 nominal periods (the median step) is ``round(step / period) - 1``
+lost frames.
 
 A file that is not a recording (empty, foreign, no MCAP header) is a RecordingError naming
 it; one with no readable message though not a complete empty recording is
@@ -16,35 +20,67 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import FRAME_PREFIX
 from kinectd.recording.mcap_file import RecordingSummary, read_recording, summarize
 from kinectd.recording.session import SessionFile, session_file
 
+GAP_PERIODS = 1.5
+"""A host-stamp step longer than this many nominal periods has lost frames."""
+
 
 @dataclass
 class FrameCounter:
-    """Frame-index bookkeeping of one sensor."""
+    """Frame-index bookkeeping of one sensor (and its host stamps, for :attr:`by_stamps`)."""
 
     frames: int = 0
-    dropped: int = 0
+    index_dropped: int = 0
     restarts: int = 0  # the counter went backwards (a restarted capture)
     last_index: int | None = None
+    by_stamps: bool = False  # the indices are not a device counter: count stamp gaps
+    host_ts_ns: list[int] = field(default_factory=list)
 
-    def add(self, frame_index: int) -> None:
+    def add(self, frame_index: int, host_ts_ns: int | None = None) -> None:
         if self.last_index is not None:
             step = frame_index - self.last_index
             if step > 1:
-                self.dropped += step - 1
+                self.index_dropped += step - 1
             elif step <= 0:
                 self.restarts += 1
         self.frames += 1
         self.last_index = frame_index
+        if host_ts_ns is not None:
+            self.host_ts_ns.append(host_ts_ns)
+
+    @property
+    def dropped(self) -> int:
+        return stamp_gap_drops(self.host_ts_ns) if self.by_stamps else self.index_dropped
 
     @property
     def drop_fraction(self) -> float:
         total = self.frames + self.dropped
         return self.dropped / total if total else 0.0
+
+
+def stamp_gap_drops(host_ts_ns: list[int]) -> int:
+    """Frames missing between stamps in recording order: every step longer than GAP_PERIODS
+    nominal periods (the median positive step) counts ``round(step / period) - 1``."""
+    steps = np.diff(np.asarray(host_ts_ns, dtype=np.float64))
+    steps = steps[steps > 0]  # a restart or a repeated stamp is no gap
+    if len(steps) == 0:
+        return 0
+    period = float(np.median(steps))
+    gaps = steps[steps > GAP_PERIODS * period]
+    return int(np.maximum(np.rint(gaps / period) - 1, 1).sum())
+
+
+def indices_uninformative(metadata: dict[str, str]) -> bool:
+    """Whether the recording's frame indices are row numbers, not a device's counter."""
+    if metadata.get("frame_index", "").startswith("row order"):
+        return True
+    return metadata.get("generator", "").endswith(" import")
 
 
 @dataclass
@@ -56,6 +92,7 @@ class RecordingInfo:
 
 def recording_info(path: Path) -> RecordingInfo:
     info = RecordingInfo(summarize(path))
+    by_stamps = indices_uninformative(info.summary.metadata)
     for rec in read_recording(path, topics=[FRAME_PREFIX]):
         try:
             header = decode(rec.parts).header
@@ -66,8 +103,10 @@ def recording_info(path: Path) -> RecordingInfo:
         if not isinstance(index, int):
             info.undecodable += 1
             continue
+        stamp = header.get("host_ts_ns")
         sensor = rec.topic[len(FRAME_PREFIX) :]
-        info.sensors.setdefault(sensor, FrameCounter()).add(index)
+        counter = info.sensors.setdefault(sensor, FrameCounter(by_stamps=by_stamps))
+        counter.add(index, stamp if isinstance(stamp, int) else None)
     return info
 
 
@@ -102,6 +141,7 @@ def format_info(info: RecordingInfo) -> str:
     for key, value in sorted(s.metadata.items()):
         lines.append(f"  {key}: {value}")
     lines.append(f"  {'topic':<28} {'messages':>8} {'rate Hz':>8} {'dropped':>12}")
+    stamps = False
     for t in s.topics:
         rate = f"{t.rate_hz:.2f}" if t.rate_hz is not None else "-"
         dropped = "-"
@@ -109,7 +149,15 @@ def format_info(info: RecordingInfo) -> str:
             counter = info.sensors.get(t.topic[len(FRAME_PREFIX) :])
             if counter is not None:
                 dropped = f"{counter.dropped} ({counter.drop_fraction * 100:.1f} %)"
+                if counter.by_stamps:
+                    dropped += "*"
+                    stamps = True
         lines.append(f"  {t.topic:<28} {t.messages:>8} {rate:>8} {dropped:>12}")
+    if stamps:
+        lines.append(
+            f"  * from host_ts_ns steps over {GAP_PERIODS:g} periods (the frame indices "
+            "number the imported rows)"
+        )
     return "\n".join(lines) + "\n"
 
 
