@@ -80,3 +80,21 @@ def test_untracked_frames_and_gaps_do_not_break_the_estimate() -> None:
     assert found is not None
     assert found.reliable
     assert found.offset_ms == pytest.approx(40.0, abs=0.5)
+
+
+def test_periodic_motion_is_flagged_ambiguous() -> None:
+    """A metronome-like bob repeats every 0.8 s: lags a period apart fit as well."""
+    t = np.arange(600) * PERIOD_NS
+
+    def bob(times_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+        y = 0.1 * np.sin(2 * np.pi * times_ns / 0.8e9)
+        joints = np.zeros((len(times_ns), 20, 3))
+        joints[..., 1] = y[:, None]
+        joints[..., 2] = 2.5
+        return joints
+
+    found = motion_offset(motion_signal(t, bob(t)), motion_signal(t + 10**7, bob(t)))
+    assert found is not None
+    assert found.correlation > 0.99
+    assert found.rival_correlation > 0.99
+    assert not found.reliable

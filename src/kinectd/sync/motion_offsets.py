@@ -55,8 +55,8 @@ class OffsetParams:
     """Search range and resolution of :func:`motion_offset`."""
 
     max_offset_ns: int = 500_000_000
-    coarse_step_ns: int = 2_000_000
-    fine_step_ns: int = 100_000
+    coarse_step_ns: int = 5_000_000
+    fine_step_ns: int = 250_000
     max_gap_ns: int = 100_000_000  # no speed across a larger gap between frames
     speed_span_frames: int = 3  # speeds from positions this many frames apart (less noise)
     smooth_sigma_frames: float = 2.0  # Gaussian smoothing of the speeds (see _smoothed)
