@@ -348,3 +348,37 @@ def test_csv_negative_times_shift_the_take_to_zero(
     (frames,) = _frames(out).values()
     assert [f.host_ts_ns for f in frames] == [0, 33_300_000, 66_700_000, 100_000_000]
     assert read_metadata(out)["time_shift_s"] == "0.100000000"
+
+
+@pytest.mark.parametrize(
+    ("topology", "joint", "confidences", "states"),
+    [
+        ("nite", "HEAD", ["0", "0.5", "1", ""], [0, 1, 2, 2]),
+        ("kinect_v1", "Head", ["0", "1", "2", ""], [0, 1, 2, 2]),
+        ("kinect_v2", "Head", ["0", "1", "2", ""], [0, 1, 2, 2]),
+        ("azure", "HEAD", ["0", "1", "2", "3"], [0, 1, 2, 2]),
+    ],
+)
+def test_confidences_become_the_topologys_tracking_states(
+    tmp_path: Path, topology: str, joint: str, confidences: list[str], states: list[int]
+) -> None:
+    rows = [f"t,{joint}_x,{joint}_y,{joint}_z,{joint}_c"]
+    rows += [f"{i},0.1,0.2,2.0,{c}" for i, c in enumerate(confidences)]
+    table = tmp_path / "c.csv"
+    table.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "c.mcap"
+    assert main(["import", "wide-csv", str(table), "--topology", topology, "--out", str(out)]) == 0
+    (frames,) = _frames(out).values()
+    head = KINECT_V1.joints.index("Head")
+    assert [int(f.states[head]) for f in frames] == states
+
+
+def test_a_confidence_out_of_range_names_line_and_column(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    table = tmp_path / "c.csv"
+    table.write_text("t,HEAD_x,HEAD_y,HEAD_z,HEAD_c\n0,0,0,2,2\n1,0,0,2,4\n")
+    out = tmp_path / "c.mcap"
+    assert main(["import", "wide-csv", str(table), "--topology", "azure", "--out", str(out)]) == 1
+    assert "c.csv:3: column 5 (HEAD_c): '4', expected an integer from 0 to 3" in caplog.text
+    assert not out.exists()

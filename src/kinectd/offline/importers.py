@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import csv
 import json
-import logging
 import math
 import os
 import re
@@ -78,7 +77,6 @@ from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.motion_offsets import estimate_clock_offsets
 
 FloatArray = npt.NDArray[np.float64]
-log = logging.getLogger(__name__)
 
 FRAME_PERIOD_NS = 33_333_333
 _NW_UCLA_NAME = re.compile(r"(a\d+_s\d+_e\d+)_(v\d+)\.json")
@@ -275,7 +273,6 @@ def load_ntu(paths: Sequence[Path], body: BodyChoice | None = None) -> ImportedT
         tracks, note = _ntu_chosen(frames, choice, camera, path)
         if note:
             notes.append(note)
-            log.info("%s", note)
         times = (np.arange(len(frames)) * FRAME_PERIOD_NS).astype(np.int64)
         for name, (joints_v2, states_v2) in tracks.items():
             joints, states = to_kinect_v1(joints_v2, states_v2, mapping)
@@ -490,7 +487,7 @@ def with_clock_offsets(take: ImportedTake) -> ImportedTake:
                 continue
             metadata[f"clock_offset_ms.{name}"] = f"{offset.offset_ms:.2f}"
             metadata[f"clock_offset_correlation.{name}"] = f"{offset.correlation:.3f}"
-            doubt = "" if offset.reliable else ", unreliable: too little or periodic motion"
+            doubt = f", unreliable: {offset.doubt}" if offset.doubt else ""
             texts.append(
                 f"{name} {offset.offset_ms:+.1f} ms vs {reference} (correlation "
                 f"{offset.correlation:.2f}{doubt})"

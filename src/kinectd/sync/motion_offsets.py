@@ -11,8 +11,8 @@ the best lag and a parabola through the fine peak, for sub-frame resolution; the
 sensor's signal is interpolated linearly between its frames at the reference's times plus
 the lag. On synthetic motion at 30 fps (tests/test_motion_offsets.py, 20 s, another pose and
 capture phase) the error is ~0.1 ms with 2 mm joint noise and under 0.7 ms with 10 mm; an
-offset is flagged unreliable when the correlation is low (no motion) or another lag nearly
-as good (periodic motion).
+offset is flagged unreliable (``doubt``) when the correlation is low (no motion), another
+lag is nearly as good (periodic motion) or the common motion is short (under 2.5 s).
 
 Convention: ``offset_ns`` is the sensor's stamp minus the reference's for the same instant
 (the sensor's clock is that much ahead); subtract it from the sensor's stamps to put them on
@@ -61,6 +61,7 @@ class OffsetParams:
     speed_span_frames: int = 3  # speeds from positions this many frames apart (less noise)
     smooth_sigma_frames: float = 2.0  # Gaussian smoothing of the speeds (see _smoothed)
     min_overlap_s: float = 1.0  # both signals must cover this much time at the lag
+    min_reliable_overlap_s: float = 2.5  # shorter: a few seconds of motion correlate by chance
     min_correlation: float = 0.6  # below: not reliable
     rival_margin_ns: int = 66_000_000  # a rival peak is a lag at least this far from the best
     min_rival_gap: float = 0.05  # reliable only if the best beats every rival by this much
@@ -74,7 +75,11 @@ class ClockOffset:
     correlation: float  # at the offset (1 = the same motion signal)
     rival_correlation: float  # the best at lags further than rival_margin_ns away
     overlap_s: float
-    reliable: bool  # correlated enough and not rivalled (periodic motion, no motion)
+    doubt: str = ""  # why the offset is not reliable ('' when it is)
+
+    @property
+    def reliable(self) -> bool:
+        return not self.doubt
 
     @property
     def offset_ms(self) -> float:
@@ -154,8 +159,17 @@ def motion_offset(
     far = np.abs(coarse - offset) >= p.rival_margin_ns
     rival = float(np.nanmax(coarse_scores[far])) if np.isfinite(coarse_scores[far]).any() else -1
     overlap = _overlap_s(reference, other, offset)
-    reliable = correlation >= p.min_correlation and correlation - rival >= p.min_rival_gap
-    return ClockOffset(offset, correlation, rival, overlap, reliable)
+    return ClockOffset(offset, correlation, rival, overlap, _doubt(correlation, rival, overlap, p))
+
+
+def _doubt(correlation: float, rival: float, overlap_s: float, p: OffsetParams) -> str:
+    if correlation < p.min_correlation:
+        return f"correlation under {p.min_correlation:g} (too little motion?)"
+    if correlation - rival < p.min_rival_gap:
+        return f"another lag fits nearly as well ({rival:.2f}: periodic motion?)"
+    if overlap_s < p.min_reliable_overlap_s:
+        return f"only {overlap_s:.1f} s of common motion"
+    return ""
 
 
 def estimate_clock_offsets(
@@ -169,7 +183,7 @@ def estimate_clock_offsets(
     if not names:
         return {}
     ref = signals[names[0]]
-    out: dict[str, ClockOffset | None] = {names[0]: ClockOffset(0.0, 1.0, -1.0, 0.0, True)}
+    out: dict[str, ClockOffset | None] = {names[0]: ClockOffset(0.0, 1.0, -1.0, 0.0)}
     for name in names[1:]:
         out[name] = motion_offset(ref, signals[name], p)
     return out
