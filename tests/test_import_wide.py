@@ -241,7 +241,10 @@ def test_a_bad_row_in_the_middle_writes_nothing(
     cells[5] = "12,5"  # a decimal comma
     lines[40] = ";".join(cells)
     (pair / "sub.csv").write_text("\n".join(lines))
+    assert main(TARGET) == 1
+    assert not (pair / "pair.mcap").exists()
     (pair / "pair.mcap").write_text("an older recording")
+    caplog.clear()
     assert main(TARGET) == 1
     assert "nothing written" in caplog.text
     assert "sub.csv:41: column 6 (PELVIS (z)): '12,5' is not a number" in caplog.text
