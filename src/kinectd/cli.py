@@ -308,6 +308,14 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     )
     sim.add_argument("--start", type=float, default=0.0, help="seconds into a BVH to start at")
     sim.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    sim.add_argument(
+        "--rig-profile",
+        choices=["kinect_v1", "azure"],  # kinectd.sim.profiles.RigProfile's values
+        default=None,
+        help="the real rig the sensors imitate: kinect_v1 (NW-UCLA-like, free-running) or "
+        "azure (hardware-synced Azure Kinects); both record Kinect v1 skeletons "
+        "(default: the config's [simulator] rig_profile, kinect_v1)",
+    )
     sim.add_argument("--no-rgb", action="store_true", help="leave RGB out (no face detection)")
     sim.add_argument(
         "--compression",
@@ -444,6 +452,7 @@ def _simulate(args: argparse.Namespace) -> int:
     from kinectd.offline.simulate import SimulateRequest, run_simulate
     from kinectd.progress import terminal_progress
     from kinectd.recording.mcap_file import Compression
+    from kinectd.sim.profiles import RigProfile
 
     request = SimulateRequest(
         motion=args.motion,
@@ -458,6 +467,7 @@ def _simulate(args: argparse.Namespace) -> int:
         rig_rotation_deg=args.rig_rotation_deg,
         sensor_height_m=args.sensor_height_m,
         actor_offset_m=(args.actor_offset_m[0], args.actor_offset_m[1]),
+        rig_profile=None if args.rig_profile is None else RigProfile(args.rig_profile),
     )
     with terminal_progress("simulate") as progress:
         result = run_simulate(request, _config(args.config), progress)

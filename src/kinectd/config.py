@@ -39,6 +39,7 @@ from kinectd.geometry.camera import (
     look_at,
 )
 from kinectd.protocol.sanity import MAX_SENSOR_DISTANCE_M, pose_problem
+from kinectd.sim.profiles import RigProfile
 from kinectd.skeleton.topologies import TOPOLOGIES
 from kinectd.validation import ParamError, check_range
 
@@ -50,6 +51,7 @@ __all__ = [
     "ConfigError",
     "SensorConfig",
     "SensorDriver",
+    "SimulatorConfig",
     "SkeletonSource",
     "default_config_path",
     "default_sensors",
@@ -614,6 +616,13 @@ class SecurityConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class SimulatorConfig:
+    """``kinectd simulate``'s defaults (``[simulator]``; its options override them)."""
+
+    rig_profile: RigProfile = RigProfile.KINECT_V1
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     """Everything ``config.toml`` holds; ``Config()`` equals the shipped file."""
 
@@ -621,6 +630,7 @@ class Config:
     sensors: tuple[SensorConfig, ...] = dataclasses.field(default_factory=default_sensors)
     service: ServiceConfig = dataclasses.field(default_factory=ServiceConfig)
     security: SecurityConfig = dataclasses.field(default_factory=SecurityConfig)
+    simulator: SimulatorConfig = dataclasses.field(default_factory=SimulatorConfig)
     log_level: str = "INFO"
 
     def __post_init__(self) -> None:

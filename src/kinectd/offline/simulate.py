@@ -7,7 +7,9 @@ parameters in the file's metadata. Seeded: the same arguments give the same mess
 The sensors are the config's, or ``sensors`` N on a ring (:func:`kinectd.sim.rig.ring_rig`)
 whose radius, rotation and height the ``rig_*`` / ``sensor_height_m`` options set (any of them
 puts the config's sensors, by name, on such a ring). ``actor_offset_m`` moves the actor's
-centred path off the rig's axis.
+centred path off the rig's axis. ``rig_profile`` (default: the config's ``[simulator]
+rig_profile``) picks the real rig the sensors imitate (:mod:`kinectd.sim.profiles`); the
+recording's metadata names it.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from kinectd.protocol.messages import (
     encode_truth,
 )
 from kinectd.recording.mcap_file import Compression, RecordingWriter
-from kinectd.sim.clocks import SensorClock, random_clock
+from kinectd.sim.profiles import RigProfile, profile_clocks, profile_params
 from kinectd.sim.rig import nearest_depth_m, ring_rig, sensor_names
 from kinectd.sim.session import SessionOptions, simulate_session
 from kinectd.sim.truth import TruthTrack, check_offset, load_truth
@@ -64,8 +66,12 @@ class SimulateRequest:
     rig_rotation_deg: float | None = None  # ring angle of the first sensor
     sensor_height_m: float | None = None
     actor_offset_m: tuple[float, float] = (0.0, 0.0)  # (x, z) of the centred path, metres
+    rig_profile: RigProfile | None = None  # None: the config's [simulator] rig_profile
 
     def __post_init__(self) -> None:
+        if self.rig_profile is not None and not isinstance(self.rig_profile, RigProfile):
+            allowed = ", ".join(repr(p.value) for p in RigProfile)
+            raise ParamError("rig_profile", f"a RigProfile ({allowed})", self.rig_profile)
         if self.sensors is not None and (
             not isinstance(self.sensors, int) or isinstance(self.sensors, bool) or self.sensors < 1
         ):
@@ -133,10 +139,6 @@ def _warn_if_near(
         )
 
 
-def _clocks(names: Sequence[str], rng: np.random.Generator) -> list[SensorClock]:
-    return [random_clock(rng) for _ in names]
-
-
 def split_paths(out: Path, names: Sequence[str]) -> dict[str, Path]:
     """Per-sensor files of a split simulation: ``take.mcap`` -> ``take.k0.mcap``, ..."""
     return {name: out.with_name(f"{out.stem}.{name}{out.suffix}") for name in names}
@@ -176,8 +178,15 @@ def run_simulate(
     rig, names = _rig(request, cfg)
     _warn_if_near(track, rig, names)
     rng = np.random.default_rng(request.seed)
-    clocks = _clocks(names, rng)
-    options = SessionOptions(with_rgb=request.with_rgb, with_depth=request.with_depth)
+    profile = request.rig_profile or cfg.simulator.rig_profile
+    params = profile_params(profile)
+    clocks = profile_clocks(params.clocks, len(names), rng)
+    options = SessionOptions(
+        with_rgb=request.with_rgb,
+        with_depth=request.with_depth,
+        noise=params.noise,
+        interference=params.interference,
+    )
     metadata = {
         "generator": f"kinectd {__version__} simulate",
         "motion": request.motion,
@@ -186,6 +195,7 @@ def run_simulate(
         "seed": str(request.seed),
         "sensors": ",".join(names),
         "actor_offset_m": f"{request.actor_offset_m[0]:.6f},{request.actor_offset_m[1]:.6f}",
+        "rig_profile": profile.value,
     }
     paths = split_paths(request.out, names) if request.split_sensors else None
     with contextlib.ExitStack() as files:

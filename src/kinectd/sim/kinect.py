@@ -8,7 +8,8 @@ skeletons where the data can tell; docs/realism.md, docs/simulator.md):
   vertical part of each hip, and an independent part per joint (steady pelvis and head,
   medium girdle and elbows, small hands and feet, large knees, the larger the more they are
   flexed). Every random part but the bias is temporally correlated: AR(1) with a correlation
-  time, advanced by the true time between observations, so dropped frames work. Optionally
+  time, advanced by the true time between observations, so dropped frames work; an optional
+  white part (``sigma_white_m``, off for Kinect v1) is drawn afresh every frame. Optionally
   (``surface_offset_m``) placed as the real tracker places them, a learned offset behind the
   body surface the sensor sees instead of on the capsule axis;
 * occluded joints (the depth image at the joint's pixel shows a surface clearly in front of
@@ -120,6 +121,9 @@ class KinectNoise:
             lengthens and shortens the thigh, hardly the horizontal hip bone).
         sigma_bias_m: a constant per-joint offset drawn once per tracker, i.e. per sensor
             (fitted, loosely: the spread between sensors of mean bone lengths).
+        sigma_white_m: white (independent every frame) jitter of every reported joint, on
+            top of the correlated parts; 0 (the Kinect v1 default) draws nothing, so a
+            tracker without it makes exactly the random draws it always made.
         correlation_time_s: time constant of the AR(1) (Ornstein-Uhlenbeck) processes behind
             every random part but the bias; 0 = white, independent frames (fitted: the
             real bone-length variogram).
@@ -141,6 +145,11 @@ class KinectNoise:
         min_depth_m, max_depth_m: the depth range in which joints can be tracked.
         min_visible_joints: the tracker reports a skeleton only when at least this many
             joints project inside the image and range (see :func:`tracks_body`).
+        predict_outside_image: False (Kinect v1): a joint outside the depth image is
+            NOT_TRACKED at a frustum guess. True (Azure Kinect): only a joint out of the depth
+            range is NOT_TRACKED (the SDK's confidence NONE); one outside the image but in
+            range is INFERRED (confidence LOW) at the truth plus ``sigma_inferred_m``, as the
+            Body Tracking SDK's network completes a body cut by the image border.
         surface_offset_m: None (default) reports tracked joints at the true joint centres
             (on the capsule axes). A number (metres, >= 0; the SDK's learned offset is about
             0.039, Shotton et al. 2011) places each TRACKED joint, before its jitter, as the
@@ -171,6 +180,7 @@ class KinectNoise:
     sigma_pelvis_m: float = 0.0175
     sigma_hip_vertical_m: float = 0.008
     sigma_bias_m: float = 0.004
+    sigma_white_m: float = 0.0
     correlation_time_s: float = 0.33
     placement_lag_s: float = 0.1
     sigma_inferred_m: float = 0.04
@@ -184,6 +194,7 @@ class KinectNoise:
     min_depth_m: float = KINECT_V1_MIN_DEPTH_M
     max_depth_m: float = KINECT_V1_MAX_DEPTH_M
     min_visible_joints: int = 10
+    predict_outside_image: bool = False
     surface_offset_m: float | None = None
     fast_speed_m_s: float = 2.5
     burst_rate_per_s: float = 0.5
@@ -203,6 +214,7 @@ class KinectNoise:
             "sigma_pelvis_m",
             "sigma_hip_vertical_m",
             "sigma_bias_m",
+            "sigma_white_m",
             "correlation_time_s",
             "placement_lag_s",
             "sigma_inferred_m",
@@ -413,6 +425,12 @@ def _view(
         base[occluded] = truth[occluded] + params.occluder_pull * (occluder - truth[occluded])
         states[occluded] = TrackingState.INFERRED
     hidden = ~visible
+    if params.predict_outside_image:
+        # In range but outside the image: the body model completes the joint (low confidence).
+        predicted = hidden & (z >= params.min_depth_m) & (z <= params.max_depth_m)
+        base[predicted] = truth[predicted]
+        states[predicted] = TrackingState.INFERRED
+        hidden &= ~predicted
     if hidden.any():
         base[hidden] = _frustum_guess(truth[hidden], calibration, params)
         states[hidden] = TrackingState.NOT_TRACKED
@@ -524,6 +542,8 @@ class SimulatedTracker:
         offset = self._placement_offset_m(view.base_m[perm] - truth, dt_s)
         up = invert_rigid(calibration.world_from_sensor)[:3, :3] @ _WORLD_UP
         report = truth + offset + self._noise(states, sigma[perm], up)
+        if p.sigma_white_m > 0.0:
+            report += p.sigma_white_m * self._rng.normal(size=(_NUM_JOINTS, 3))
 
         speeds_m_s = self._speeds_m_s(joints_world, dt_s)[perm]
         self._start_bursts(speeds_m_s, dt_s, now_s, burst_draws)
