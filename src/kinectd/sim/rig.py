@@ -28,11 +28,14 @@ def ring_rig(
     height_m: float = 1.0,
     target_height_m: float = 0.9,
     first_angle_deg: float = 0.0,
+    spacing_deg: float | None = None,
 ) -> list[SensorCalibration]:
     """C sensors evenly spaced on a horizontal circle, each looking at the circle's axis.
 
-    Sensor i is at ring angle ``first_angle_deg + 360 i / C`` and looks at
-    ``(0, target_height_m, 0)``. Kinect v1 intrinsics; RGB registered to depth (identity).
+    Sensor i is at ring angle ``first_angle_deg + spacing i`` (``spacing_deg``; None: 360 / C,
+    the whole ring; less puts them on an arc, e.g. an Azure Kinect pair 44 deg apart) and
+    looks at ``(0, target_height_m, 0)``. Kinect v1 intrinsics; RGB registered to depth
+    (identity).
     """
     if num_sensors < 1:
         raise ValueError(f"num_sensors: expected >= 1, got {num_sensors!r}")
@@ -45,10 +48,14 @@ def ring_rig(
     ):
         if not np.isfinite(value):
             raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    if spacing_deg is not None and not (np.isfinite(spacing_deg) and 0.0 < spacing_deg <= 360.0):
+        raise ValueError(f"spacing_deg: expected None or a number in (0, 360], got {spacing_deg!r}")
     target = np.array([0.0, target_height_m, 0.0])
     rig = []
     for i in range(num_sensors):
-        angle = np.radians(first_angle_deg + 360.0 * i / num_sensors)
+        # 360 i / C as it always was: a whole ring keeps its exact angles.
+        offset_deg = 360.0 * i / num_sensors if spacing_deg is None else spacing_deg * i
+        angle = np.radians(first_angle_deg + offset_deg)
         position = np.array([radius_m * np.sin(angle), height_m, radius_m * np.cos(angle)])
         rig.append(
             SensorCalibration(
