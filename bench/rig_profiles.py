@@ -357,11 +357,14 @@ def main() -> int:
     motions += [str(mocap / t) for t in BVH_TAKES if (mocap / t).is_file()]
     placements = draw_placements(args.takes, args.seed, motions)
     results: dict[str, dict[str, list[float]]] = {}
+    chosen = {name: profile_params(RigProfile(name)) for name in args.profiles}
     if args.fit:
         fitted = fit_azure(placements, args.seconds, args.seed)
         print("fitted azure noise:", fitted, file=sys.stderr)
-    for name in args.profiles:
-        params = profile_params(RigProfile(name))
+        chosen["azure (fitted)"] = dataclasses.replace(
+            chosen.get("azure", profile_params(RigProfile.AZURE)), noise=fitted
+        )
+    for name, params in chosen.items():
         results[name] = summary(sweep(params, placements, args.seconds, args.seed))
     motion_words = ", ".join(Path(m).name for m in motions)
     print(
