@@ -66,6 +66,7 @@ BVH_TAKES = (
 AZURE_DISAGREEMENT_M = 0.023
 AZURE_BONE_STD_M = (0.0061, 0.0068)
 INLIER_M = 0.1
+DISAGREEMENT_PER_BIAS2 = 2.0 * 1.538**2
 MIN_BONE_FRAMES = 10
 BONES = KINECT_V1.bones_array()
 
@@ -286,16 +287,16 @@ def report(results: dict[str, dict[str, list[float]]]) -> list[str]:
 
 
 def fit_azure(
-    placements: Sequence[Placement], seconds: float, seed: int, rounds: int = 3
+    placements: Sequence[Placement], seconds: float, seed: int, rounds: int = 2
 ) -> KinectNoise:
     """Scale the azure jitter to the bone-std reference, then its bias to the disagreement.
 
-    Bone stds scale linearly with the jitter (the bias changes no bone's std); the squared
-    disagreement is about a + b sigma_bias^2, solved from the last two rounds' figures.
+    Bone stds grow with the jitter (the bias changes no bone's std): the jitter is scaled by
+    reference / measured each round. The squared disagreement is about a + k sigma_bias^2
+    (:func:`_next_bias`). Returns the knobs after the last round's update (not measured).
     """
     noise = profile_params(RigProfile.AZURE).noise
     target_bone = 0.5 * sum(AZURE_BONE_STD_M)
-    history: list[tuple[float, float]] = []
     for k in range(rounds):
         params = dataclasses.replace(profile_params(RigProfile.AZURE), noise=noise)
         s = summary(sweep(params, placements, seconds, seed))
@@ -305,9 +306,8 @@ def fit_azure(
             f"{bone * 1000:.2f} mm, disagreement {dis * 1000:.1f} mm",
             file=sys.stderr,
         )
-        history.append((noise.sigma_bias_m**2, dis**2))
         noise = _scaled_jitter(noise, target_bone / bone)
-        noise = dataclasses.replace(noise, sigma_bias_m=_next_bias(history))
+        noise = dataclasses.replace(noise, sigma_bias_m=_next_bias(noise.sigma_bias_m, dis))
     return noise
 
 
@@ -324,15 +324,12 @@ def _scaled_jitter(noise: KinectNoise, factor: float) -> KinectNoise:
     return dataclasses.replace(noise, **{k: getattr(noise, k) * factor for k in keys})
 
 
-def _next_bias(history: Sequence[tuple[float, float]]) -> float:
-    target = AZURE_DISAGREEMENT_M**2
-    if len(history) == 1:
-        bias2, dis2 = history[0]
-        # First step: assume the bias explains the whole disagreement's excess.
-        return math.sqrt(max(bias2 * target / dis2, 0.0))
-    (b0, d0), (b1, d1) = history[-2], history[-1]
-    slope = (d1 - d0) / (b1 - b0) if b1 != b0 else d1 / max(b1, 1e-12)
-    return math.sqrt(max(b1 + (target - d1) / slope, 0.0))
+def _next_bias(sigma_bias_m: float, disagreement_m: float) -> float:
+    """The bias whose disagreement would be the reference: the squared median distance grows
+    by about DISAGREEMENT_PER_BIAS2 per unit of sigma_bias^2 (both sensors' biases differ by
+    sqrt(2) sigma per axis, and the median of a 3-D normal's norm is 1.538 sigma)."""
+    excess = (AZURE_DISAGREEMENT_M**2 - disagreement_m**2) / DISAGREEMENT_PER_BIAS2
+    return math.sqrt(max(sigma_bias_m**2 + excess, 0.0))
 
 
 def main() -> int:

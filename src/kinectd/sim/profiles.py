@@ -84,20 +84,22 @@ class RigProfileParams:
 
 # Fitted on bench/rig_profiles.py's sweep to a real Azure Kinect pair's two published
 # figures (sensor disagreement after rigid alignment 2.3 cm median, bone-length std
-# 6.1-6.8 mm): sigma_bias_m sets the first, the jitter (white + correlated) the second.
-# Everything else is a guess from the SDK's documented behaviour (docs/simulator.md).
+# 6.1-6.8 mm): sigma_bias_m sets most of the first and ~5 mm of the second (a constant offset
+# in the sensor frame changes a bone's length as the bone turns), the jitter (white +
+# correlated, one scale for every group) the rest of the second. Everything else is a guess
+# from the SDK's documented behaviour (docs/simulator.md).
 AZURE_NOISE = KinectNoise(
-    sigma_torso_m=0.0030,
-    sigma_girdle_m=0.0030,
-    sigma_limb_m=0.0035,
-    sigma_knee_m=0.0035,
-    sigma_knee_flexed_m=0.0035,
-    sigma_extremity_m=0.0045,
+    sigma_torso_m=0.0011,
+    sigma_girdle_m=0.0011,
+    sigma_limb_m=0.0013,
+    sigma_knee_m=0.0013,
+    sigma_knee_flexed_m=0.0013,
+    sigma_extremity_m=0.0017,
     sigma_shared_m=0.005,
     sigma_pelvis_m=0.0,
     sigma_hip_vertical_m=0.0,
-    sigma_bias_m=0.009,
-    sigma_white_m=0.002,
+    sigma_bias_m=0.0093,
+    sigma_white_m=0.0007,
     correlation_time_s=0.2,
     sigma_inferred_m=0.025,
     occluder_pull=0.2,
