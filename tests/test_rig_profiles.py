@@ -82,7 +82,8 @@ def _messages(path: Path) -> list[object]:
 def _bench() -> ModuleType:
     path = Path(__file__).resolve().parents[1] / "bench" / "rig_profiles.py"
     spec = importlib.util.spec_from_file_location("bench_rig_profiles", path)
-    assert spec is not None and spec.loader is not None
+    assert spec is not None
+    assert spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up while being built
     spec.loader.exec_module(module)
@@ -237,3 +238,35 @@ def test_ring_rig_spacing_puts_the_sensors_on_an_arc() -> None:
         np.testing.assert_allclose(cal.position_m, [2.0 * np.sin(a), 1.0, 2.0 * np.cos(a)])
     with pytest.raises(ValueError, match="spacing_deg"):
         ring_rig(2, spacing_deg=0.0)
+
+
+# One take of the real pair's geometry: two sensors 44 deg apart facing the actor's start, the
+# actor turning in place (front, side and back views), 4 s.
+PAIR = {"sensors": 2, "spacing_deg": 44.0, "radius_m": 2.5, "height_m": 1.0}
+# Bands for one seeded take, from the spread measured with bench/rig_profiles.py's functions:
+# this take over seeds 0-9 gave disagreements of 20.3-25.5 mm and per-sensor bone stds of
+# 5.8-9.7 mm (20 sensors); the bench's sweep (24 takes of 6 s, 6 motions, 2-4 sensors 35-55
+# deg apart; docs/simulator.md) 19.9-27.2 mm (median 22.8) and 3.1-9.3 mm (median 6.3; the
+# bone std depends on the motion: punches 4-5 mm, turning 6-10 mm). The real pair: 23 mm and
+# 6.1-6.8 mm. Kinect v1 on the sweep: 42-56 mm and 22-50 mm, far outside both bands.
+DISAGREEMENT_BAND_M = (0.019, 0.028)
+BONE_STD_BAND_M = (0.005, 0.0105)
+
+
+def test_an_azure_pair_disagrees_and_wobbles_like_the_real_one() -> None:
+    bench = _bench()
+    placement = bench.Placement(motion="builtin:turn_in_place", first_angle_deg=-22.0, **PAIR)
+    figures = {
+        p: bench.take_figures(bench.simulate_take(placement, profile_params(p), 4.0, seed=1))
+        for p in RigProfile
+    }
+    azure, v1 = figures[RigProfile.AZURE], figures[RigProfile.KINECT_V1]
+    low, high = DISAGREEMENT_BAND_M
+    assert low <= azure.disagreement_m <= high
+    low, high = BONE_STD_BAND_M
+    assert len(azure.bone_std_m) == 2
+    assert all(low <= b <= high for b in azure.bone_std_m)
+    # The profile is what makes the difference: Kinect v1's same take lands above both bands
+    # (seed 1: 46 mm, 28-29 mm; azure: 23.3 mm, 6.1 and 6.8 mm).
+    assert v1.disagreement_m > DISAGREEMENT_BAND_M[1]
+    assert all(b > BONE_STD_BAND_M[1] for b in v1.bone_std_m)
