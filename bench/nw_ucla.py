@@ -13,7 +13,7 @@ Skeleton-only fusion end to end, on real Kinect output recorded elsewhere:
    frames of each of the 19 bones, mean over bones) and the paper's ground-truth-free
    metrics (mean |bone length - ideal|, jitter).
 
-Usage: python bench/nw_ucla.py [--inlier-mm 100] [--min-sets 20] [--min-thickness-m 0.2]
+Usage: python bench/nw_ucla.py [--inlier-mm 100] [--min-sets 20]
 """
 
 from __future__ import annotations
@@ -122,7 +122,6 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--inlier-mm", type=float, default=100.0)
     p.add_argument("--min-sets", type=int, default=20)
-    p.add_argument("--min-thickness-m", type=float, default=0.2)
     args = p.parse_args()
     if not DATA.exists():
         print(f"{DATA} not found")
@@ -130,7 +129,6 @@ def main() -> int:
     params = SkeletonCalibrationParams(
         inlier_m=args.inlier_mm / 1000,
         min_sets=args.min_sets,
-        min_thickness_m=args.min_thickness_m,
     )
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)

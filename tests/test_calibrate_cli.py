@@ -48,7 +48,7 @@ def test_calibrate_skeleton_writes_a_config_near_the_simulated_rig(
     )
 
 
-def test_a_recording_of_another_rig_writes_nothing(
+def test_a_config_of_another_rig_calibrates_the_recorded_sensors_and_names_the_mismatch(
     walk: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     cfg = tmp_path / "other.toml"
@@ -57,6 +57,10 @@ def test_a_recording_of_another_rig_writes_nothing(
     )
     out = tmp_path / "calibrated.toml"
     code = main(["calibrate", "skeleton", str(walk), "--out", str(out), "--config", str(cfg)])
-    assert code == 1
-    assert not out.exists()
-    assert "no calibration written" in caplog.text
+    assert code == 0
+    assert "config sensors wall are not in the recording" in caplog.text
+    assert "recorded sensors k0, k1, k2, k3 are not in the config" in caplog.text
+    written = load_config(out)
+    assert [s.name for s in written.sensors] == ["wall", "k0", "k1", "k2", "k3"]
+    # The recorded sensors keep their geometry relative to each other (k0 is the origin).
+    np.testing.assert_allclose(written.sensors[1].calibration().world_from_sensor, np.eye(4))

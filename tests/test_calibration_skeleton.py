@@ -1,5 +1,5 @@
 """Skeleton-based extrinsic calibration (pure core): Kabsch, RANSAC over frame sets with
-mirrored back views, chaining, and the degenerate and too-little-data errors. Synthetic
+mirrored back views, chaining, and the too-little-motion and too-few-frames refusals. Synthetic
 skeletons with known poses; the simulator-based accuracy check is in the note of issue 6."""
 
 from __future__ import annotations
@@ -87,14 +87,18 @@ def test_a_rig_is_chained_around_the_ring(walk: np.ndarray) -> None:
 def test_someone_standing_still_is_a_degenerate_motion(walk: np.ndarray) -> None:
     still = np.repeat(walk[:1], 120, axis=0)
     joints, states = _views(still, noise_m=0.005, mirror_back=False)
-    with pytest.raises(CalibrationError, match="degenerate motion"):
+    with pytest.raises(CalibrationError, match="too little motion"):
         calibrate_rig(joints, states, ["k0", "k1", "k2", "k3"], RIG[0])
 
 
 def test_too_few_frame_sets_name_the_sensors(walk: np.ndarray) -> None:
     joints, states = _views(walk[:10], noise_m=0.01, mirror_back=False)
-    with pytest.raises(CalibrationError, match="sensors k1, k2, k3: fewer than 30 frame sets"):
+    with pytest.raises(CalibrationError) as raised:
         calibrate_rig(joints, states, ["k0", "k1", "k2", "k3"], RIG[0])
+    for name in ("k1", "k2", "k3"):
+        assert f"the take has 10 frames of {name} seen with k0, at least 30 are needed" in str(
+            raised.value
+        )
 
 
 def test_resample_interpolates_between_neighbours_and_refuses_gaps() -> None:

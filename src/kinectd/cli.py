@@ -219,14 +219,40 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "--min-sets",
         type=int,
         default=30,
-        help="supporting frame sets a pose needs (default 30; lower it only for short takes)",
+        help="frame sets a sensor pair must both track, and that must support its pose "
+        "(default 30; pool short takes rather than lowering it)",
     )
     skel.add_argument(
-        "--min-thickness-m",
+        "--min-spread-to-noise",
         type=float,
-        default=0.25,
-        help="refuse a motion whose tracked joints spread less than this (std, m) in their "
-        "thinnest direction (default 0.25; a person punching in place spreads 0.14)",
+        default=2.0,
+        help="refuse a pair whose supporting joints spread (std, thinnest direction) less "
+        "than this times the fit's residual (default 2)",
+    )
+    skel.add_argument(
+        "--min-motion-to-noise",
+        type=float,
+        default=2.0,
+        help="refuse a pair whose joints move (RMS about their mean) less than this times "
+        "the fit's residual: someone standing still (default 2)",
+    )
+    skel.add_argument(
+        "--max-rotation-spread-deg",
+        type=float,
+        default=1.5,
+        help="refuse a pose whose bootstrap spread (95th percentile) is above (default 1.5)",
+    )
+    skel.add_argument(
+        "--max-translation-spread-cm",
+        type=float,
+        default=3.0,
+        help="refuse a pose whose bootstrap spread (95th percentile) is above (default 3)",
+    )
+    skel.add_argument(
+        "--bootstrap",
+        type=int,
+        default=100,
+        help="bootstrap resamples of the frame sets for the poses' uncertainty (default 100)",
     )
     _add_config(skel)
     board = cal_sub.add_parser("board", help="from a ChArUco board held in front of the sensors")
@@ -739,7 +765,11 @@ def _calibrate(args: argparse.Namespace) -> int:
         params=SkeletonCalibrationParams(
             inlier_m=args.inlier_mm / 1000,
             min_sets=args.min_sets,
-            min_thickness_m=args.min_thickness_m,
+            min_spread_to_noise=args.min_spread_to_noise,
+            min_motion_to_noise=args.min_motion_to_noise,
+            max_rotation_spread_deg=args.max_rotation_spread_deg,
+            max_translation_spread_m=args.max_translation_spread_cm / 100,
+            bootstrap=args.bootstrap,
         ),
     )
     try:
@@ -747,19 +777,26 @@ def _calibrate(args: argparse.Namespace) -> int:
     except CalibrationError as exc:
         log.error("no calibration written: %s", exc)
         return 1
-    if result.rig_note is not None:
-        log.warning("%s", result.rig_note)
+    for note in result.notes:
+        log.warning("%s", note)
     for name, pose in result.poses.items():
-        against = pose.fitted_against or "(reference, kept)"
+        if pose.fitted_against is None:
+            sys.stdout.write(f"{name}: against (reference, kept)\n")
+            continue
         sys.stdout.write(
-            f"{name}: against {against}, residual {pose.residual_m * 1000:.0f} mm over "
-            f"{pose.supporting_sets} frame sets\n"
+            f"{name}: against {pose.fitted_against}, residual {pose.residual_m * 1000:.0f} mm "
+            f"over {pose.supporting_sets} frame sets, uncertainty "
+            f"{pose.rotation_spread_deg:.2f} deg / {pose.translation_spread_m * 100:.1f} cm "
+            "(bootstrap 95th percentile)\n"
         )
     warnings = result.warnings(args.max_residual_mm)
     for line in warnings:
         log.warning("%s", line)
-    verdict = "check the warnings" if warnings else "ok"
-    sys.stdout.write(f"{args.out}: written from {result.frame_sets} frame sets; {verdict}\n")
+    verdict = "check the warnings" if warnings or result.notes else "ok"
+    sys.stdout.write(
+        f"{args.out}: written from {result.frame_sets} frame sets of "
+        f"{len(args.recordings)} take(s); {verdict}\n"
+    )
     return 0
 
 

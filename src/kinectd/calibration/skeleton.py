@@ -1,4 +1,4 @@
-"""Extrinsic calibration from skeletons: no board, a person walking around the space.
+"""Extrinsic calibration from skeletons: no board, a person moving around the space.
 
 Each synchronised frame set gives, for a pair of sensors, the same joints seen in two
 sensor frames: 3D-3D correspondences. A Kinect behind the actor reports a mirrored skeleton
@@ -9,17 +9,38 @@ set's tracked joints, its support the sets whose joints it maps within ``inlier_
 over joints). Sets with a mirrored view disagree with the consistent majority and drop out;
 the pose is then re-fitted on every joint of every supporting set.
 
+A pair's fit is accepted when the problem is well conditioned (:func:`assess_pair`), tested
+in this order, the first failure being the reason given:
+
+1. frames: at least ``min_sets`` frame sets in which both sensors track the midline;
+2. inliers: at least ``min_sets`` of them (and ``min_inlier_fraction``) support one pose;
+3. motion: the supporting joints spread in their thinnest direction (std) at least
+   ``min_spread_to_noise`` times the fit's residual, and move about their own mean position
+   at least ``min_motion_to_noise`` times it. The second is what refuses someone standing
+   still: a repeated pose gives the bootstrap the same frame again and again, so it looks
+   stable while the fit rests on one view's tracker bias;
+4. stability: the pose refitted on ``bootstrap`` block-resampled sets of frames (blocks of
+   ``block_sets`` consecutive sets: tracker errors are correlated in time) moves by less than
+   ``max_rotation_spread_deg`` and ``max_translation_spread_m`` at the 95th percentile.
+
+The bootstrap spread is also each pose's reported uncertainty: the resamples are drawn once
+over the frame sets and shared by every pair, so a chained sensor's spread in the world
+frame includes the spread of the sensors it was chained through.
+
 Sensor ``reference`` keeps its pose; every other sensor is fitted against it, or (when they
 never see the actor's front at the same time) against an already calibrated sensor they
 share most support with, so sensors chain around the ring.
 
-Pure: arrays in, poses out. Shapes: T frame sets, C sensors, J joints, N points.
+Pure: arrays in, poses out. Shapes: T frame sets, C sensors, J joints, N points, B
+bootstrap resamples.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 import numpy.typing as npt
@@ -29,38 +50,67 @@ from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1, mirror_permutation
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+
+POOLING_HINT = "kinectd calibrate skeleton A.mcap B.mcap ..."
 
 
 class CalibrationError(KinectdError, ValueError):
     """Calibration is impossible with this input (the message says why and what to do)."""
 
 
+class Condition(Enum):
+    """Why a sensor pair's fit was refused (in the order they are tested)."""
+
+    FRAMES = "too few frames"
+    INLIERS = "too few consistent frame sets"
+    MOTION = "too little motion"
+    UNSTABLE = "unstable under bootstrap"
+
+
 @dataclass(frozen=True)
 class SkeletonCalibrationParams:
+    """Defaults chosen on ``bench/calibration.py``'s randomized sweep (docs/calibration.md)."""
+
     inlier_m: float = 0.06  # a set supports a pose when its median joint distance is below
     min_joints: int = 8  # tracked in both sensors, for a set to count
-    min_sets: int = 30  # supporting sets needed for a pose
+    min_sets: int = 30  # frame sets both sensors track, and that support the pose
+    min_inlier_fraction: float = 0.5  # of the sets both track, supporting the pose
     iterations: int = 100
-    # The supporting joints must span at least this in their thinnest direction: a person
-    # standing still is a near-planar cloud that leaves a rotation undetermined.
-    min_thickness_m: float = 0.25
+    # Thinnest-direction std of the supporting joints / RMS residual of the fit.
+    min_spread_to_noise: float = 2.0
+    # RMS of the joints' movement about their own mean position / RMS residual of the fit.
+    min_motion_to_noise: float = 2.0
+    bootstrap: int = 100  # resamples
+    block_sets: int = 10  # consecutive frame sets resampled together
+    max_rotation_spread_deg: float = 1.5  # 95th percentile over the resamples
+    max_translation_spread_m: float = 0.03
     seed: int = 0
 
 
 @dataclass(frozen=True)
 class PairFit:
-    """``target_from_source`` (4 x 4) and how well it fits."""
+    """``target_from_source`` (4 x 4), how well it fits, and the correspondences it rests on."""
 
     target_from_source: FloatArray
     residual_m: float  # RMS joint distance over the supporting sets
     supporting_sets: int
-    candidate_sets: int
+    candidate_sets: int  # sets with the midline tracked in both sensors
+    source_m: FloatArray  # (N, 3) supporting joints in the source frame (labelling chosen)
+    target_m: FloatArray  # (N, 3) the same joints in the target frame
+    set_of_point: IntArray  # (N,) the frame set each correspondence comes from
+    joint_of_point: IntArray  # (N,) the target's joint index
 
 
 def kabsch(source_m: FloatArray, target_m: FloatArray) -> FloatArray:
     """The rigid transform (4 x 4) minimising |R s + t - p|^2 over points (N, 3), N >= 3."""
-    mu_s, mu_t = source_m.mean(axis=0), target_m.mean(axis=0)
-    h = (source_m - mu_s).T @ (target_m - mu_t)
+    return _weighted_kabsch(source_m, target_m, np.ones(len(source_m)))
+
+
+def _weighted_kabsch(source_m: FloatArray, target_m: FloatArray, w: FloatArray) -> FloatArray:
+    w = w / w.sum()
+    mu_s, mu_t = w @ source_m, w @ target_m
+    h = ((source_m - mu_s) * w[:, None]).T @ (target_m - mu_t)
     u, _, vt = np.linalg.svd(h)
     d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
     r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
@@ -91,13 +141,18 @@ class _Pair:
     target: FloatArray  # (T, J, 3)
     tracked_source: npt.NDArray[np.bool_]  # (T, J)
     tracked_target: npt.NDArray[np.bool_]  # (T, J)
-    usable: npt.NDArray[np.intp]  # sets with every midline joint tracked in both
+    usable: IntArray  # sets with every midline joint tracked in both
 
 
 def _pair(joints: FloatArray, states: npt.NDArray[np.uint8], s: int, t: int) -> _Pair:
     tracked = _tracked(joints, states)
     midline = tracked[:, s][:, MIDLINE].all(axis=1) & tracked[:, t][:, MIDLINE].all(axis=1)
     return _Pair(joints[:, s], joints[:, t], tracked[:, s], tracked[:, t], np.flatnonzero(midline))
+
+
+def usable_sets(joints: FloatArray, states: npt.NDArray[np.uint8], s: int, t: int) -> IntArray:
+    """The frame sets in which sensors ``s`` and ``t`` both track every midline joint."""
+    return _pair(joints, states, s, t).usable
 
 
 def fit_pair(
@@ -117,11 +172,16 @@ def fit_pair(
     Args:
         joints: (T, C, J, 3) each sensor's joints in its own frame (NaN where absent).
         states: (T, C, J) tracking states.
-    Returns None when fewer than ``params.min_sets`` sets support any hypothesis.
+    Returns None when fewer than ``params.min_sets`` sets support any hypothesis (see
+    :func:`assess_pair` for why).
     """
     pair = _pair(joints, states, source, target)
-    if len(pair.usable) < params.min_sets:
+    if len(pair.usable) < max(params.min_sets, HYPOTHESIS_SETS):
         return None
+    return _ransac(pair, params)
+
+
+def _ransac(pair: _Pair, params: SkeletonCalibrationParams) -> PairFit | None:
     rng = np.random.default_rng(params.seed)
     best: tuple[int, FloatArray] | None = None
     for _ in range(params.iterations):
@@ -131,21 +191,32 @@ def fit_pair(
             pair.target[sample][:, MIDLINE].reshape(-1, 3),
         )
         support = _support(m, pair, params)
-        if best is None or len(support[0]) > best[0]:
-            best = (len(support[0]), m)
+        if best is None or len(support.sets) > best[0]:
+            best = (len(support.sets), m)
     if best is None or best[0] < params.min_sets:
         return None
     m = best[1]
     for _ in range(REFINEMENTS):
-        src, dst = _support(m, pair, params)[1:]
-        if len(src) < params.min_joints:
+        support = _support(m, pair, params)
+        if len(support.source) < params.min_joints:
             return None
-        m = kabsch(src, dst)
-    sets, src, dst = _support(m, pair, params)
-    if len(sets) < params.min_sets:
+        m = kabsch(support.source, support.target)
+    support = _support(m, pair, params)
+    if len(support.sets) < params.min_sets:
         return None
-    residual = float(np.sqrt(np.mean(np.sum((_apply(m, src) - dst) ** 2, axis=-1))))
-    return PairFit(m, residual, len(sets), len(pair.usable))
+    residual = float(
+        np.sqrt(np.mean(np.sum((_apply(m, support.source) - support.target) ** 2, -1)))
+    )
+    return PairFit(
+        m,
+        residual,
+        len(support.sets),
+        len(pair.usable),
+        support.source,
+        support.target,
+        support.set_of_point,
+        support.joint_of_point,
+    )
 
 
 MIDLINE = np.array([0, 1, 2, 3], dtype=np.intp)  # HipCenter, Spine, ShoulderCenter, Head
@@ -154,33 +225,50 @@ REFINEMENTS = 3
 _MIRROR = mirror_permutation(KINECT_V1)
 
 
-def _support(
-    m: FloatArray, pair: _Pair, params: SkeletonCalibrationParams
-) -> tuple[list[int], FloatArray, FloatArray]:
+@dataclass(frozen=True)
+class _Support:
+    sets: IntArray  # the supporting frame sets
+    source: FloatArray  # (N, 3)
+    target: FloatArray  # (N, 3)
+    set_of_point: IntArray  # (N,)
+    joint_of_point: IntArray  # (N,) target joint index
+
+
+def _support(m: FloatArray, pair: _Pair, params: SkeletonCalibrationParams) -> _Support:
     """The sets ``m`` fits (median joint error < inlier_m under the better labelling) and
-    their correspondences (N, 3) source / target."""
-    sets: list[int] = []
-    src_parts: list[FloatArray] = []
-    dst_parts: list[FloatArray] = []
-    for t in pair.usable:
-        best: tuple[float, FloatArray, FloatArray] | None = None
-        for perm in (None, _MIRROR):
-            source = pair.source[t] if perm is None else pair.source[t][perm]
-            tracked_s = pair.tracked_source[t] if perm is None else pair.tracked_source[t][perm]
-            both = tracked_s & pair.tracked_target[t]
-            if both.sum() < params.min_joints:
-                continue
-            s_pts, t_pts = source[both], pair.target[t][both]
-            err = float(np.median(np.linalg.norm(_apply(m, s_pts) - t_pts, axis=-1)))
-            if best is None or err < best[0]:
-                best = (err, s_pts, t_pts)
-        if best is not None and best[0] < params.inlier_m:
-            sets.append(int(t))
-            src_parts.append(best[1])
-            dst_parts.append(best[2])
-    if not sets:
-        return [], np.empty((0, 3)), np.empty((0, 3))
-    return sets, np.concatenate(src_parts), np.concatenate(dst_parts)
+    their correspondences."""
+    u = pair.usable
+    target, tracked_t = pair.target[u], pair.tracked_target[u]
+    medians, masks, sources = [], [], []
+    for perm in (None, _MIRROR):
+        source = pair.source[u] if perm is None else pair.source[u][:, perm]
+        tracked_s = pair.tracked_source[u] if perm is None else pair.tracked_source[u][:, perm]
+        both = tracked_s & tracked_t
+        err = np.linalg.norm(_apply(m, np.nan_to_num(source)) - np.nan_to_num(target), axis=-1)
+        enough = both.sum(axis=1) >= params.min_joints
+        med = np.full(len(u), np.inf)
+        if enough.any():
+            med[enough] = np.nanmedian(np.where(both[enough], err[enough], np.nan), axis=1)
+        medians.append(med)
+        masks.append(both)
+        sources.append(source)
+    mirrored = medians[1] < medians[0]
+    best = np.where(mirrored, medians[1], medians[0])
+    keep = np.flatnonzero(best < params.inlier_m)
+    if not len(keep):
+        empty = np.empty((0, 3))
+        none = np.empty(0, dtype=np.intp)
+        return _Support(none, empty, empty, none, none)
+    mask = np.where(mirrored[keep, None], masks[1][keep], masks[0][keep])
+    source_k = np.where(mirrored[keep, None, None], sources[1][keep], sources[0][keep])
+    rows, cols = np.nonzero(mask)
+    return _Support(
+        u[keep].astype(np.intp),
+        source_k[rows, cols],
+        target[keep][rows, cols],
+        u[keep][rows].astype(np.intp),
+        cols.astype(np.intp),
+    )
 
 
 def thickness_m(points_m: FloatArray) -> float:
@@ -189,12 +277,217 @@ def thickness_m(points_m: FloatArray) -> float:
     return float(np.linalg.svd(centred, compute_uv=False)[-1] / np.sqrt(len(points_m)))
 
 
+def motion_m(points_m: FloatArray, joint_of_point: IntArray) -> float:
+    """RMS distance (metres) of each point from its joint's mean position: how much the
+    joints move over the take (0 for a pose held still, apart from noise)."""
+    counts = np.bincount(joint_of_point, minlength=KINECT_V1.num_joints).astype(np.float64)
+    sums = np.stack(
+        [np.bincount(joint_of_point, points_m[:, k], KINECT_V1.num_joints) for k in range(3)], 1
+    )
+    means = sums / np.maximum(counts, 1.0)[:, None]
+    return float(np.sqrt(np.mean(np.sum((points_m - means[joint_of_point]) ** 2, axis=-1))))
+
+
+def bootstrap_weights(
+    sets: int, resamples: int, block_sets: int, seed: int, take_of_set: IntArray | None = None
+) -> FloatArray:
+    """(B, T) how often each frame set is drawn in each moving-block resample: blocks of
+    ``block_sets`` consecutive sets of one take, drawn with replacement until T sets."""
+    rng = np.random.default_rng(seed)
+    takes = np.zeros(sets, dtype=np.intp) if take_of_set is None else take_of_set
+    starts = np.array(
+        [t for t in range(sets) if t + block_sets <= sets and takes[t + block_sets - 1] == takes[t]]
+        or [0],
+        dtype=np.intp,
+    )
+    length = min(block_sets, sets)
+    blocks = -(-sets // length)
+    out = np.zeros((resamples, sets))
+    offsets = np.arange(length)
+    for b in range(resamples):
+        drawn = (rng.choice(starts, size=blocks)[:, None] + offsets).ravel()
+        np.add.at(out[b], np.minimum(drawn, sets - 1), 1.0)
+    return out
+
+
+def bootstrap_fits(fit: PairFit, weights: FloatArray) -> FloatArray:
+    """(B, 4, 4) the pair's pose refitted on each resample (labelling and inliers kept)."""
+    out = np.empty((len(weights), 4, 4))
+    for b, w in enumerate(weights):
+        wp = w[fit.set_of_point]
+        if np.count_nonzero(wp) < 3:
+            out[b] = fit.target_from_source
+            continue
+        out[b] = _weighted_kabsch(fit.source_m, fit.target_m, wp)
+    return out
+
+
+def rotation_deg(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Angle (degrees) between the rotations of poses (..., 4, 4) ``a`` and ``b``."""
+    r = np.einsum("...ji,...jk->...ik", a[..., :3, :3], b[..., :3, :3])
+    cos = (np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0
+    out: FloatArray = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
+
+
+def spread(samples: FloatArray, centre: FloatArray) -> tuple[float, float]:
+    """95th percentiles of the rotation (degrees) and translation (metres) of ``samples``
+    (B, 4, 4) from ``centre``."""
+    if not len(samples):
+        return 0.0, 0.0
+    rot = rotation_deg(samples, centre[None])
+    trans = np.linalg.norm(samples[:, :3, 3] - centre[:3, 3], axis=-1)
+    return float(np.percentile(rot, 95)), float(np.percentile(trans, 95))
+
+
+@dataclass(frozen=True)
+class PairAssessment:
+    """A sensor pair's fit and how well conditioned it is; ``refused`` None: accepted."""
+
+    source: str
+    target: str
+    candidate_sets: int  # midline tracked in both
+    sets_by_take: tuple[int, ...]  # candidate sets per take
+    fit: PairFit | None
+    thickness_m: float = float("nan")
+    motion_m: float = float("nan")
+    rotation_spread_deg: float = float("nan")
+    translation_spread_m: float = float("nan")
+    bootstrap: FloatArray | None = None  # (B, 4, 4)
+    refused: Condition | None = None
+    reason: str = ""
+
+
+def assess_pair(
+    joints: FloatArray,
+    states: npt.NDArray[np.uint8],
+    names: Sequence[str],
+    source: int,
+    target: int,
+    params: SkeletonCalibrationParams,
+    weights: FloatArray,
+    take_of_set: IntArray | None = None,
+) -> PairAssessment:
+    """Fit ``source`` in ``target``'s frame and test the conditions (module docstring);
+    ``weights`` (B, T) are the shared bootstrap resamples."""
+    pair = _pair(joints, states, source, target)
+    s_name, t_name = names[source], names[target]
+    by_take = _by_take(pair.usable, take_of_set)
+    base = PairAssessment(s_name, t_name, len(pair.usable), by_take, None)
+    if len(pair.usable) < max(params.min_sets, HYPOTHESIS_SETS):
+        return _refuse(base, Condition.FRAMES, _frames_reason(base, params))
+    # RANSAC's own floor is any fit at all: the inlier condition is judged here, so that its
+    # message can give the count.
+    fit = _ransac(pair, dataclasses.replace(params, min_sets=HYPOTHESIS_SETS))
+    supporting = 0 if fit is None else fit.supporting_sets
+    needed = max(params.min_sets, int(np.ceil(params.min_inlier_fraction * len(pair.usable))))
+    if fit is None or supporting < needed:
+        return _refuse(base, Condition.INLIERS, _inliers_reason(base, supporting, needed, params))
+    thin = thickness_m(fit.source_m)
+    moved = motion_m(fit.target_m, fit.joint_of_point)
+    boot = bootstrap_fits(fit, weights)
+    rot, trans = spread(boot, fit.target_from_source)
+    done = PairAssessment(
+        s_name, t_name, len(pair.usable), by_take, fit, thin, moved, rot, trans, boot
+    )
+    noise = max(fit.residual_m, 1e-6)
+    if thin < params.min_spread_to_noise * noise or moved < params.min_motion_to_noise * noise:
+        return _refuse(done, Condition.MOTION, _motion_reason(done, fit.residual_m, params))
+    if rot > params.max_rotation_spread_deg or trans > params.max_translation_spread_m:
+        return _refuse(done, Condition.UNSTABLE, _unstable_reason(done, params))
+    return done
+
+
+def _by_take(usable: IntArray, take_of_set: IntArray | None) -> tuple[int, ...]:
+    if take_of_set is None:
+        return (len(usable),)
+    takes = int(take_of_set.max()) + 1 if len(take_of_set) else 1
+    return tuple(int(n) for n in np.bincount(take_of_set[usable], minlength=takes))
+
+
+def _refuse(a: PairAssessment, condition: Condition, reason: str) -> PairAssessment:
+    return dataclasses.replace(a, refused=condition, reason=reason)
+
+
+def compare(value: float, bound: float, unit: str, scale: float = 1.0) -> tuple[str, str]:
+    """``value`` and ``bound`` (times ``scale``, in ``unit``) with two significant digits or
+    as many more decimals as it takes for them to read differently (never "0.25 m under
+    0.25 m")."""
+    v, b = value * scale, bound * scale
+    smaller = min(abs(v), abs(b))
+    decimals = 0 if smaller >= 10 else 1 if smaller >= 1 else 2
+    while decimals < 6 and f"{v:.{decimals}f}" == f"{b:.{decimals}f}" and v != b:
+        decimals += 1
+    return f"{v:.{decimals}f} {unit}", f"{b:.{decimals}f} {unit}"
+
+
+def _frames_reason(a: PairAssessment, params: SkeletonCalibrationParams) -> str:
+    per_take = ""
+    if len(a.sets_by_take) > 1:
+        per_take = f" ({' + '.join(str(n) for n in a.sets_by_take)} over the takes)"
+    return (
+        f"{Condition.FRAMES.value}: the take has {a.candidate_sets} frames of {a.source} seen "
+        f"with {a.target}{per_take}, at least {params.min_sets} are needed: record longer, or "
+        f"pool takes: {POOLING_HINT}"
+    )
+
+
+def _inliers_reason(
+    a: PairAssessment, supporting: int, needed: int, params: SkeletonCalibrationParams
+) -> str:
+    return (
+        f"{Condition.INLIERS.value}: only {supporting} of the {a.candidate_sets} frame sets "
+        f"{a.source} and {a.target} both track agree on one pose within "
+        f"{params.inlier_m * 1000:.0f} mm, at least {needed} are needed: check that the sensors "
+        "did not move and track the same person; record longer or pool takes "
+        f"({POOLING_HINT}), or raise --inlier-mm for a noisy tracker"
+    )
+
+
+def _motion_reason(a: PairAssessment, residual_m: float, params: SkeletonCalibrationParams) -> str:
+    noise_mm = residual_m * 1000
+    thin, thin_bound = compare(a.thickness_m, params.min_spread_to_noise * residual_m, "cm", 100)
+    moved, moved_bound = compare(a.motion_m, params.min_motion_to_noise * residual_m, "cm", 100)
+    return (
+        f"{Condition.MOTION.value}: against a fit residual of {noise_mm:.0f} mm, the tracked "
+        f"joints spread {thin} (std) in their thinnest direction (needed: {thin_bound}, "
+        f"{params.min_spread_to_noise:g} x the residual) and move {moved} RMS about their "
+        f"mean position (needed: {moved_bound}, {params.min_motion_to_noise:g} x): someone "
+        "standing still leaves the pose resting on one view; walk, turn, squat or step around "
+        "so both sensors see the joints move"
+    )
+
+
+def _unstable_reason(a: PairAssessment, params: SkeletonCalibrationParams) -> str:
+    rot, rot_bound = compare(a.rotation_spread_deg, params.max_rotation_spread_deg, "deg")
+    trans, trans_bound = compare(a.translation_spread_m, params.max_translation_spread_m, "cm", 100)
+    return (
+        f"{Condition.UNSTABLE.value}: refitting {a.source} against {a.target} on "
+        f"{params.bootstrap} resamples of its {a.fit.supporting_sets if a.fit else 0} frame "
+        f"sets moves it by {rot} / {trans} (95th percentile; bounds {rot_bound} / "
+        f"{trans_bound}): record longer with more varied motion, or pool takes: {POOLING_HINT}"
+    )
+
+
 @dataclass(frozen=True)
 class SensorPose:
     world_from_sensor: FloatArray  # (4, 4)
     fitted_against: str | None  # None: the reference, kept as configured
     residual_m: float
     supporting_sets: int
+    # Bootstrap 95th percentiles of the world pose (0 for the reference).
+    rotation_spread_deg: float = 0.0
+    translation_spread_m: float = 0.0
+
+
+class RigCalibrationError(CalibrationError):
+    """Some sensors could not be placed; ``refusals`` holds each one's best pair's reason."""
+
+    def __init__(self, refusals: Sequence[PairAssessment]) -> None:
+        self.refusals = tuple(refusals)
+        super().__init__(
+            "\n".join(f"{a.source} (against {a.target}): {a.reason}" for a in self.refusals)
+        )
 
 
 def calibrate_rig(
@@ -204,26 +497,36 @@ def calibrate_rig(
     world_from_reference: FloatArray,
     reference: int = 0,
     params: SkeletonCalibrationParams = SkeletonCalibrationParams(),
+    take_of_set: IntArray | None = None,
 ) -> dict[str, SensorPose]:
     """Every sensor's pose, chained from ``reference`` (its pose kept).
 
     Args:
         joints: (T, C, J, 3) joints in each sensor's frame; states: (T, C, J).
-    Raises CalibrationError naming the sensors that could not be placed, or a degenerate
-    motion.
+        take_of_set: (T,) which take each frame set comes from (pooled takes): bootstrap
+            blocks stay within a take and refusals count frames per take.
+    Raises RigCalibrationError naming each sensor that could not be placed and the
+    condition its best-conditioned pair failed.
     """
-    poses = {names[reference]: SensorPose(world_from_reference, None, 0.0, 0)}
+    weights = bootstrap_weights(
+        len(joints), params.bootstrap, params.block_sets, params.seed, take_of_set
+    )
+    ref = names[reference]
+    poses = {ref: SensorPose(world_from_reference, None, 0.0, 0)}
+    world_boot = {ref: np.repeat(world_from_reference[None], params.bootstrap, axis=0)}
+    cache: dict[tuple[int, int], PairAssessment] = {}
     while len(poses) < len(names):
-        placed = _place_one(joints, states, names, poses, params)
-        if placed is None:
-            missing = [n for n in names if n not in poses]
-            raise CalibrationError(
-                f"sensors {', '.join(missing)}: fewer than {params.min_sets} frame sets in which "
-                f"they and a calibrated sensor both track at least {params.min_joints} joints "
-                "consistently; walk so that every sensor and a neighbour see your front together"
-            )
-        name, pose = placed
-        poses[name] = pose
+        best = _place_one(joints, states, names, poses, params, weights, take_of_set, cache)
+        if best is None or best.refused is not None or best.fit is None or best.bootstrap is None:
+            raise RigCalibrationError(_refusals(names, poses, cache))
+        known = poses[best.target].world_from_sensor
+        world = known @ best.fit.target_from_source
+        boot = world_boot[best.target] @ best.bootstrap
+        rot, trans = spread(boot, world)
+        world_boot[best.source] = boot
+        poses[best.source] = SensorPose(
+            world, best.target, best.fit.residual_m, best.fit.supporting_sets, rot, trans
+        )
     return {n: poses[n] for n in names}
 
 
@@ -233,42 +536,47 @@ def _place_one(
     names: Sequence[str],
     poses: dict[str, SensorPose],
     params: SkeletonCalibrationParams,
-) -> tuple[str, SensorPose] | None:
-    """The uncalibrated sensor with the best-supported fit to a calibrated one."""
-    best: tuple[int, str, str, PairFit] | None = None
+    weights: FloatArray,
+    take_of_set: IntArray | None,
+    cache: dict[tuple[int, int], PairAssessment],
+) -> PairAssessment | None:
+    """The accepted pair (uncalibrated sensor, calibrated one) with the most support, else
+    the refused pair that came furthest."""
+    best: PairAssessment | None = None
     for s, name in enumerate(names):
         if name in poses:
             continue
         for c, known in enumerate(names):
             if known not in poses:
                 continue
-            fit = fit_pair(joints, states, s, c, params)
-            if fit is not None and (best is None or fit.supporting_sets > best[0]):
-                best = (fit.supporting_sets, name, known, fit)
-    if best is None:
-        return None
-    _, name, known, fit = best
-    _check_motion(joints, states, names, name, known, fit, params)
-    world = poses[known].world_from_sensor @ fit.target_from_source
-    return name, SensorPose(world, known, fit.residual_m, fit.supporting_sets)
+            if (s, c) not in cache:
+                cache[s, c] = assess_pair(joints, states, names, s, c, params, weights, take_of_set)
+            a = cache[s, c]
+            if best is None or _rank(a) > _rank(best):
+                best = a
+    return best
 
 
-def _check_motion(
-    joints: FloatArray,
-    states: npt.NDArray[np.uint8],
+_ORDER = [Condition.FRAMES, Condition.INLIERS, Condition.MOTION, Condition.UNSTABLE, None]
+
+
+def _rank(a: PairAssessment) -> tuple[int, int]:
+    """Accepted first, then by how far the tests got, then by support."""
+    supporting = a.fit.supporting_sets if a.fit is not None else a.candidate_sets
+    return _ORDER.index(a.refused), supporting
+
+
+def _refusals(
     names: Sequence[str],
-    name: str,
-    known: str,
-    fit: PairFit,
-    params: SkeletonCalibrationParams,
-) -> None:
-    c = list(names).index(known)
-    tracked = (states[:, c] == TrackingState.TRACKED) & np.isfinite(joints[:, c]).all(axis=-1)
-    points = joints[:, c][tracked]
-    spread = thickness_m(points)
-    if spread < params.min_thickness_m:
-        raise CalibrationError(
-            f"{name} against {known}: the tracked joints span only {spread:.2f} m (std) in "
-            f"their thinnest direction, under {params.min_thickness_m} m: a degenerate motion "
-            "(someone standing still); walk around the whole space"
-        )
+    poses: dict[str, SensorPose],
+    cache: dict[tuple[int, int], PairAssessment],
+) -> list[PairAssessment]:
+    """For each sensor not placed, its pair (with a placed sensor) that came furthest."""
+    out = []
+    for s, name in enumerate(names):
+        if name in poses:
+            continue
+        tried = [a for (src, _), a in cache.items() if src == s and a.target in poses]
+        if tried:
+            out.append(max(tried, key=_rank))
+    return out

@@ -57,8 +57,9 @@ class CalibrateRequest:
 class CalibrateResult:
     poses: dict[str, SensorPose]
     frame_sets: int
-    # None: the config's sensors; else why the recording's sensors were used instead.
-    rig_note: str | None = None
+    # What the user should know about the rig: sensors taken from the recording, config
+    # sensors it lacks, recorded sensors the config lacks (each by name).
+    notes: tuple[str, ...] = ()
 
     def warnings(self, max_residual_mm: float) -> list[str]:
         return [
@@ -71,9 +72,11 @@ class CalibrateResult:
 def timeline_arrays(
     recording: Path, sensors: list[str]
 ) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
-    """(T, C, J, 3) joints and (T, C, J) states, every sensor resampled at the first sensor's
-    frame times (:mod:`kinectd.calibration.timing`): frame sets pair frames up to half a
-    period apart, which a walking person turns into a rotation error of about a degree."""
+    """(T, C, J, 3) joints and (T, C, J) states, every sensor resampled at the first
+    recorded sensor's frame times (:mod:`kinectd.calibration.timing`): frame sets pair frames
+    up to half a period apart, which a walking person turns into a rotation error of about a
+    degree. A sensor with no frames in this take is untracked throughout (pooled takes need
+    not all hold every sensor); none of them with frames is an error."""
     frames: dict[str, list[FrameMessage]] = {s: [] for s in sensors}
     for rec in read_recording(recording, topics=["frame."]):
         try:
@@ -82,33 +85,114 @@ def timeline_arrays(
             continue  # counted by the reader's stats elsewhere; a bad frame is not a pose
         if frame.sensor in frames:
             frames[frame.sensor].append(frame)
-    empty = [s for s, f in frames.items() if len(f) < 2]
-    if empty:
+    present = [c for c, s in enumerate(sensors) if len(frames[s]) >= 2]
+    if not present:
         raise CalibrationError(
-            f"{recording}: no frames of {', '.join(empty)}: is it a recording of this rig?"
+            f"{recording}: no frames of {', '.join(sensors)}: is it a recording of this rig?"
         )
+    joints_shape = np.asarray(frames[sensors[present[0]]][0].joints_m).shape
     tracks = [
         Track(
             np.array([f.host_ts_ns for f in frames[s]], dtype=np.int64),
-            np.array([f.joints_m for f in frames[s]], dtype=np.float64),
-            np.array([f.states for f in frames[s]], dtype=np.uint8),
+            np.array([f.joints_m for f in frames[s]], dtype=np.float64).reshape(-1, *joints_shape),
+            np.array([f.states for f in frames[s]], dtype=np.uint8).reshape(-1, joints_shape[0]),
         )
         for s in sensors
     ]
-    return common_timeline(tracks)
+    return common_timeline(tracks, reference=present[0])
+
+
+@dataclass(frozen=True)
+class RigPlan:
+    """Which sensors to calibrate and the config to write their poses into."""
+
+    cfg: Config  # the sensors to write: the calibrated ones get their poses replaced
+    names: list[str]  # the recorded sensors, the reference first
+    world_from_reference: FloatArray
+    notes: tuple[str, ...]
+
+
+def recorded_sensors(recordings: tuple[Path, ...]) -> list[str]:
+    """The sensors of every take (metadata ``sensors``, else the frames), in first-seen
+    order."""
+    out: list[str] = []
+    for recording in recordings:
+        out += [n for n in sensor_names(recording) if n not in out]
+    if not out:
+        raise CalibrationError(f"{', '.join(map(str, recordings))}: no sensors' frames in it")
+    return out
+
+
+def rig_for(recorded: list[str], cfg: Config | None) -> RigPlan:
+    """The recorded sensors are calibrated, whatever the config names.
+
+    ``cfg`` None: the default config's sensors that were recorded keep their settings (the
+    first keeps its pose as the reference), the others become replay sensors; sensors of the
+    default rig that were not recorded are left out. With a ``cfg``: its sensors missing
+    from the recording are kept as they are and named in a note, and so are the recorded
+    sensors it lacks (added as replay sensors). Without a recorded sensor in the config, the
+    first recorded one is put at the world origin.
+    """
+    base = cfg if cfg is not None else Config()
+    known = {s.name: s for s in base.sensors}
+    in_config = [s.name for s in base.sensors if s.name in recorded]
+    extra = [n for n in recorded if n not in known]
+    names = in_config + extra
+    identity = config_rows(np.eye(4))
+    added = tuple(SensorConfig(n, SensorDriver.REPLAY, world_from_sensor=identity) for n in extra)
+    kept = tuple(s for s in base.sensors if cfg is not None or s.name in recorded)
+    notes: list[str] = []
+    absent = [s.name for s in base.sensors if s.name not in recorded]
+    if cfg is not None and absent:
+        notes.append(
+            f"config sensors {', '.join(absent)} are not in the recording: written with their "
+            "configured poses, not calibrated"
+        )
+    if extra:
+        where = "the config" if cfg is not None else "the default rig"
+        notes.append(
+            f"recorded sensors {', '.join(extra)} are not in {where}: calibrated and written "
+            "as replay sensors"
+        )
+    if in_config:
+        world = known[in_config[0]].calibration().world_from_sensor
+    else:
+        world = np.eye(4)
+        notes.append(
+            f"no recorded sensor is in {'the config' if cfg else 'the default rig'}: "
+            f"{names[0]} is the reference, at the world origin"
+        )
+    return RigPlan(dataclasses.replace(base, sensors=kept + added), names, world, tuple(notes))
+
+
+def _takes_label(recordings: tuple[Path, ...]) -> str:
+    if len(recordings) == 1:
+        return str(recordings[0])
+    return f"{' + '.join(map(str, recordings))} (pooled)"
 
 
 def run_calibrate(request: CalibrateRequest, cfg: Config | None) -> CalibrateResult:
-    """Calibrate from ``request.recordings`` (their frame sets pooled) and write
-    ``request.out`` (CalibrationError: not written). ``cfg`` None: the default config, or
-    the recording's own sensors where it names none of them (see :func:`rig_for`)."""
-    cfg, rig_note = (cfg, None) if cfg is not None else rig_for(request.recordings[0], Config())
-    names = [s.name for s in cfg.sensors]
-    parts = [timeline_arrays(recording, names) for recording in request.recordings]
+    """Calibrate the recorded sensors from ``request.recordings`` (their frame sets pooled)
+    and write ``request.out`` (CalibrationError, naming the takes: not written). Which
+    sensors and which config: :func:`rig_for`."""
+    plan = rig_for(recorded_sensors(request.recordings), cfg)
+    parts = [timeline_arrays(recording, plan.names) for recording in request.recordings]
     joints = np.concatenate([j for j, _ in parts])
     states = np.concatenate([s for _, s in parts])
-    reference = cfg.sensors[0].calibration().world_from_sensor
-    poses = calibrate_rig(joints, states, names, reference, params=request.params)
+    take_of_set = np.concatenate(
+        [np.full(len(j), k, dtype=np.intp) for k, (j, _) in enumerate(parts)]
+    )
+    try:
+        poses = calibrate_rig(
+            joints,
+            states,
+            plan.names,
+            plan.world_from_reference,
+            params=request.params,
+            take_of_set=take_of_set,
+        )
+    except CalibrationError as exc:
+        raise CalibrationError(f"{_takes_label(request.recordings)}:\n{exc}") from exc
     sensors = tuple(
         dataclasses.replace(
             s,
@@ -116,30 +200,44 @@ def run_calibrate(request: CalibrateRequest, cfg: Config | None) -> CalibrateRes
             target_m=None,
             world_from_sensor=config_rows(poses[s.name].world_from_sensor),
         )
-        for s in cfg.sensors
+        if s.name in poses
+        else s
+        for s in plan.cfg.sensors
     )
-    request.out.write_text(dump_config(dataclasses.replace(cfg, sensors=sensors)))
-    return CalibrateResult(poses, len(joints), rig_note)
+    text = dump_config(dataclasses.replace(plan.cfg, sensors=sensors))
+    request.out.write_text(annotate_poses(text, poses, request.params))
+    return CalibrateResult(poses, len(joints), plan.notes)
 
 
-def rig_for(recording: Path, cfg: Config) -> tuple[Config, str | None]:
-    """``cfg``, or, when it names none of the recording's sensors (an imported take with
-    no config given), ``cfg`` with one replay sensor per recorded one, the first at the
-    world origin; with a note saying so."""
-    recorded = sensor_names(recording)
-    if any(s.name in recorded for s in cfg.sensors):
-        return cfg, None
-    identity = config_rows(np.eye(4))
-    sensors = tuple(
-        SensorConfig(name, SensorDriver.REPLAY, world_from_sensor=identity) for name in recorded
+def annotate_poses(
+    text: str, poses: dict[str, SensorPose], params: SkeletonCalibrationParams
+) -> str:
+    """``text`` (a dumped config) with a comment under each calibrated sensor's name: what
+    it was fitted against and its pose's uncertainty (bootstrap 95th percentile)."""
+    out: list[str] = []
+    lines = text.split("\n")
+    for k, line in enumerate(lines):
+        out.append(line)
+        if k == 0 or lines[k - 1] != "[[sensors]]" or not line.startswith("name = "):
+            continue
+        name = line[len("name = ") :].strip().strip('"')
+        pose = poses.get(name)
+        if pose is None:
+            continue
+        out.append(f"# {pose_summary(pose, params)}")
+    return "\n".join(out)
+
+
+def pose_summary(pose: SensorPose, params: SkeletonCalibrationParams) -> str:
+    """One line: fitted against what, the residual and the uncertainty."""
+    if pose.fitted_against is None:
+        return "calibrate skeleton: the reference (its pose kept)"
+    return (
+        f"calibrate skeleton: against {pose.fitted_against}, residual "
+        f"{pose.residual_m * 1000:.0f} mm over {pose.supporting_sets} frame sets, uncertainty "
+        f"{pose.rotation_spread_deg:.2f} deg / {pose.translation_spread_m * 100:.1f} cm "
+        f"(95th percentile over {params.bootstrap} bootstrap resamples)"
     )
-    if not sensors:
-        raise CalibrationError(f"{recording}: no sensors' frames in it")
-    note = (
-        f"the config names none of the recording's sensors: calibrating "
-        f"{', '.join(recorded)} as replay sensors, {recorded[0]} at the world origin"
-    )
-    return dataclasses.replace(cfg, sensors=sensors), note
 
 
 def config_rows(m: FloatArray) -> Matrix4:
