@@ -225,16 +225,16 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     skel.add_argument(
         "--min-spread-to-noise",
         type=float,
-        default=2.0,
+        default=1.5,
         help="refuse a pair whose supporting joints spread (std, thinnest direction) less "
-        "than this times the fit's residual (default 2)",
+        "than this times the fit's residual (default 1.5)",
     )
     skel.add_argument(
         "--min-motion-to-noise",
         type=float,
-        default=2.0,
+        default=1.5,
         help="refuse a pair whose joints move (RMS about their mean) less than this times "
-        "the fit's residual: someone standing still (default 2)",
+        "the fit's residual: someone standing still (default 1.5)",
     )
     skel.add_argument(
         "--max-rotation-spread-deg",

@@ -78,9 +78,9 @@ class SkeletonCalibrationParams:
     min_inlier_fraction: float = 0.5  # of the sets both track, supporting the pose
     iterations: int = 100
     # Thinnest-direction std of the supporting joints / RMS residual of the fit.
-    min_spread_to_noise: float = 2.0
+    min_spread_to_noise: float = 1.5
     # RMS of the joints' movement about their own mean position / RMS residual of the fit.
-    min_motion_to_noise: float = 2.0
+    min_motion_to_noise: float = 1.5
     bootstrap: int = 100  # resamples
     block_sets: int = 10  # consecutive frame sets resampled together
     max_rotation_spread_deg: float = 1.5  # 95th percentile over the resamples

@@ -42,6 +42,9 @@ def resample(
     are further apart than ``max_gap_ns`` or the time is outside the track."""
     t = track.times_ns
     i = np.searchsorted(t, times_ns, side="right") - 1
+    if len(t) >= 2:
+        # The last frame's own time interpolates (weight 1) to that frame, not off the end.
+        i = np.where(times_ns == t[-1], len(t) - 2, i)
     ok = (i >= 0) & (i < len(t) - 1)
     i = np.clip(i, 0, max(len(t) - 2, 0))
     if len(t) < 2:

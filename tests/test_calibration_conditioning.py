@@ -1,0 +1,145 @@
+"""Skeleton calibration accepts a pair's fit by its conditioning, not by thickness alone:
+a squat (thin but well posed) calibrates, someone standing still is refused for too little
+motion, a short take for too few frames with the pooling hint, pooled short takes
+calibrate, a 6-sensor take without --config calibrates all six, and the reported
+bootstrap uncertainty is of the size of the true error. Synthetic takes
+(tests/calibration_takes.py): numpy joint tracks, a random ring rig, 1-2 cm noise."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calibration_takes import Take, make_take, pose_errors, write
+from kinectd.calibration.skeleton import (
+    CalibrationError,
+    Condition,
+    RigCalibrationError,
+    calibrate_rig,
+    compare,
+)
+from kinectd.cli import main
+from kinectd.config import load_config
+from kinectd.geometry.camera import invert_rigid
+
+
+def _relative_errors(take: Take, poses: dict[str, np.ndarray]) -> list[tuple[float, float]]:
+    """Each sensor's (deg, m) error of its pose relative to k0, against the truth."""
+    ref_truth, ref_got = take.rig[0], poses[take.names[0]]
+    return [
+        pose_errors(invert_rigid(ref_truth) @ truth, invert_rigid(ref_got) @ poses[name])
+        for name, truth in zip(take.names, take.rig, strict=True)
+    ]
+
+
+def test_a_squat_thin_in_one_direction_calibrates_within_1_deg_and_2_cm() -> None:
+    take = make_take("squat", 8.0, 4, noise_m=0.01, seed=3)
+    poses = calibrate_rig(take.joints, take.states, take.names, take.rig[0])
+    for name, truth in zip(take.names, take.rig, strict=True):
+        angle, dist = pose_errors(truth, poses[name].world_from_sensor)
+        assert angle < 1.0, name
+        assert dist < 0.02, name
+
+
+@pytest.mark.parametrize("motion", ["kick", "punch"])
+def test_kicks_and_punches_in_place_calibrate(motion: str) -> None:
+    take = make_take(motion, 8.0, 3, noise_m=0.01, seed=4)
+    poses = calibrate_rig(take.joints, take.states, take.names, take.rig[0])
+    for name, truth in zip(take.names, take.rig, strict=True):
+        angle, dist = pose_errors(truth, poses[name].world_from_sensor)
+        assert angle < 1.0, (name, angle)
+        assert dist < 0.02, (name, dist)
+
+
+def test_standing_still_is_refused_for_too_little_motion_with_the_numbers() -> None:
+    take = make_take("still", 8.0, 3, noise_m=0.01, seed=5)
+    with pytest.raises(RigCalibrationError) as raised:
+        calibrate_rig(take.joints, take.states, take.names, take.rig[0])
+    assert {a.refused for a in raised.value.refusals} == {Condition.MOTION}
+    text = str(raised.value)
+    assert "k1 (against k0): too little motion" in text
+    assert "RMS about their mean position" in text
+    assert "residual of" in text
+
+
+def test_compare_never_rounds_a_value_onto_its_bound() -> None:
+    value, bound = compare(0.2496, 0.25, "m")
+    assert (value, bound) == ("0.2496 m", "0.2500 m")
+    assert compare(0.021, 0.04, "cm", 100) == ("2.1 cm", "4.0 cm")
+
+
+def test_a_14_frame_take_is_refused_with_the_frame_count_and_the_pooling_hint(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    take = make_take("walk", 14 / 30, 2, noise_m=0.01, seed=6)
+    rec = write(take, tmp_path / "short.mcap")
+    out = tmp_path / "rig.toml"
+    assert main(["calibrate", "skeleton", str(rec), "--out", str(out)]) == 1
+    assert not out.exists()
+    assert str(rec) in caplog.text
+    assert "the take has 14 frames of k1 seen with k0, at least 30 are needed" in caplog.text
+    assert "pool takes: kinectd calibrate skeleton A.mcap B.mcap ..." in caplog.text
+
+
+def test_two_short_takes_refused_alone_calibrate_pooled(tmp_path: Path) -> None:
+    rng_takes = [make_take("walk", 24 / 30, 3, noise_m=0.01, seed=7)]
+    # The same rig (sensors not moved), a second short take of another motion.
+    second = make_take("squat", 24 / 30, 3, noise_m=0.01, seed=7)
+    rng_takes.append(second)
+    assert all(np.allclose(a, b) for a, b in zip(rng_takes[0].rig, second.rig, strict=True))
+    recs = [write(t, tmp_path / f"t{k}.mcap", k * 10**10) for k, t in enumerate(rng_takes)]
+    for rec in recs:
+        with pytest.raises(CalibrationError, match="too few frames"):
+            calibrate_alone(rec, tmp_path)
+    out = tmp_path / "pooled.toml"
+    assert main(["calibrate", "skeleton", *map(str, recs), "--out", str(out)]) == 0
+    cfg = load_config(out)
+    got = {s.name: s.calibration().world_from_sensor for s in cfg.sensors}
+    for angle, dist in _relative_errors(second, got):
+        assert angle < 1.0
+        assert dist < 0.02
+
+
+def calibrate_alone(rec: Path, tmp_path: Path) -> None:
+    from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
+
+    run_calibrate(CalibrateRequest((rec,), tmp_path / "alone.toml"), None)
+
+
+def test_a_six_sensor_take_without_config_calibrates_all_six(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    take = make_take("walk", 8.0, 6, noise_m=0.01, seed=8)
+    rec = write(take, tmp_path / "six.mcap")
+    out = tmp_path / "rig.toml"
+    assert main(["calibrate", "skeleton", str(rec), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    cfg = load_config(out)
+    assert [s.name for s in cfg.sensors] == [f"k{c}" for c in range(6)]
+    got = {s.name: s.calibration().world_from_sensor for s in cfg.sensors}
+    for name, (angle, dist) in zip(take.names, _relative_errors(take, got), strict=True):
+        assert angle < 1.0, (name, angle)
+        assert dist < 0.02, (name, dist)
+        if name != "k0":
+            assert f"{name}: against k" in printed
+            assert "uncertainty" in printed
+    text = out.read_text()
+    assert text.count("# calibrate skeleton: against") == 5  # the uncertainty, per sensor
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_the_reported_uncertainty_is_the_size_of_the_true_error(seed: int) -> None:
+    take = make_take("squat", 6.0, 3, noise_m=0.02, seed=seed)
+    poses = calibrate_rig(take.joints, take.states, take.names, take.rig[0])
+    for name, truth in zip(take.names[1:], take.rig[1:], strict=True):
+        pose = poses[name]
+        angle, dist = pose_errors(truth, pose.world_from_sensor)
+        assert pose.rotation_spread_deg > 0
+        assert pose.translation_spread_m > 0
+        # The spread is neither vacuous (far above the error) nor blind (far below it).
+        assert angle < 3 * pose.rotation_spread_deg, (name, angle, pose.rotation_spread_deg)
+        assert dist < 3 * pose.translation_spread_m, (name, dist, pose.translation_spread_m)
+        assert pose.rotation_spread_deg < 1.5
+        assert pose.translation_spread_m < 0.03
