@@ -6,7 +6,15 @@ sensor's rotation error (degrees) and position error (cm) against the simulated 
 ``--icp``, also after ``kinectd calibrate icp`` from that result (needs kinectd[icp]). The
 issue's targets for the skeleton method: 2 degrees and 3 cm.
 
+``--sweep``: randomized synthetic takes (tests/calibration_takes.py: numpy joint tracks of
+walk, squat, kick, punch and standing still, a random ring of 3-6 sensors, 0.5-2 cm noise
+per axis plus a correlated part, mirrored back views, 2-8 s) through ``calibrate_rig``
+with the default bounds: per motion, how many are accepted, why the others are refused,
+the median and worst error of the accepted poses, and how often the true error is within
+the reported uncertainty (bootstrap 95th percentile) and within 3x it.
+
 Usage: python bench/calibration.py [--seeds 2 3 4] [--seconds 6 8] [--icp]
+       python bench/calibration.py --sweep --bounds [--runs 8] [--nw-ucla]
 """
 
 from __future__ import annotations
@@ -15,13 +23,24 @@ import argparse
 import os
 import sys
 import tempfile
+from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from kinectd.calibration.skeleton import CalibrationError
+from kinectd.calibration.skeleton import (
+    CalibrationError,
+    RigCalibrationError,
+    SkeletonCalibrationParams,
+    assess_pair,
+    bootstrap_weights,
+    calibrate_rig,
+)
 from kinectd.config import Config, load_config
+from kinectd.geometry.camera import invert_rigid
 from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
+from kinectd.offline.importers import load_nw_ucla, write_take
 from kinectd.offline.refine import RefineRequest, run_refine
 from kinectd.offline.simulate import SimulateRequest, run_simulate
 
@@ -44,12 +63,164 @@ def print_row(take: str, got: Config) -> None:
     print(f"| {take} | {rot} | {pos} |")
 
 
+SECONDS = (1.0, 2.0, 4.0, 8.0)
+NOISE_M = (0.005, 0.01, 0.02, 0.03)
+
+
+def _takes_module() -> Any:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    # The takes' generator lives with the tests that use it; importable once on the path.
+    import calibration_takes  # noqa: PLC0415
+
+    return calibration_takes
+
+
+def _random_take(takes: Any, rng: np.random.Generator, motion: str) -> Any:
+    sensors = int(rng.integers(3, 7))
+    noise = float(rng.choice(NOISE_M))
+    seconds = float(rng.choice(SECONDS))
+    return takes.make_take(motion, seconds, sensors, noise, int(rng.integers(1 << 30)))
+
+
+def sweep(runs: int) -> None:
+    """Randomized synthetic takes per motion through calibrate_rig with the default bounds:
+    acceptance, why refused, errors of the accepted poses, and the spread's calibration."""
+    takes = _takes_module()
+    rng = np.random.default_rng(0)
+    print(
+        "| motion | takes | accepted | refused (condition: count) | rotation error median / "
+        "worst | position error median / worst | error <= spread / <= 3x spread |"
+    )
+    print("|---|---:|---:|---|---|---|---|")
+    for motion in takes.MOTIONS:
+        accepted, refused = 0, Counter[str]()
+        rot: list[float] = []
+        pos: list[float] = []
+        within = within3 = 0
+        for _ in range(runs):
+            take = _random_take(takes, rng, motion)
+            try:
+                poses = calibrate_rig(take.joints, take.states, take.names, take.rig[0])
+            except RigCalibrationError as exc:
+                first = exc.refusals[0].refused if exc.refusals else None
+                refused[first.value if first else "?"] += 1
+                continue
+            accepted += 1
+            for name, truth in zip(take.names[1:], take.rig[1:], strict=True):
+                pose = poses[name]
+                r, d = takes.pose_errors(truth, pose.world_from_sensor)
+                rot.append(r)
+                pos.append(d * 100)
+                within += r <= pose.rotation_spread_deg and d <= pose.translation_spread_m
+                within3 += r <= 3 * pose.rotation_spread_deg and d <= 3 * pose.translation_spread_m
+        why = ", ".join(f"{k}: {v}" for k, v in refused.items()) or "-"
+        stats = "- | - | -"
+        if rot:
+            stats = (
+                f"{np.median(rot):.2f}° / {max(rot):.2f}° | {np.median(pos):.1f} / "
+                f"{max(pos):.1f} cm | {within}/{len(rot)} / {within3}/{len(rot)}"
+            )
+        print(f"| {motion} | {runs} | {accepted} | {why} | {stats} |")
+
+
+def bounds(runs: int) -> None:
+    """The bootstrap bounds' choice: sensor pairs (neighbours on the ring) of randomized
+    moving takes, assessed with the bootstrap bounds off; for candidate bounds, the share
+    of pairs accepted and the true error of the accepted ones."""
+    takes = _takes_module()
+    rng = np.random.default_rng(1)
+    params = SkeletonCalibrationParams(max_rotation_spread_deg=1e9, max_translation_spread_m=1e9)
+    rows: list[tuple[float, float, float, float]] = []  # spread deg, m; error deg, m
+    for _ in range(runs):
+        for motion in ("walk", "squat", "kick", "punch"):
+            take = _random_take(takes, rng, motion)
+            weights = bootstrap_weights(len(take.joints), params.bootstrap, params.block_sets, 0)
+            for s in range(1, len(take.names)):
+                a = assess_pair(take.joints, take.states, take.names, s, s - 1, params, weights)
+                if a.refused is not None or a.fit is None:
+                    continue
+                truth = invert_rigid(take.rig[s - 1]) @ take.rig[s]
+                r, d = takes.pose_errors(truth, a.fit.target_from_source)
+                rows.append((a.rotation_spread_deg, a.translation_spread_m, r, d))
+    data = np.array(rows)
+    print(f"{len(data)} pairs that pass frames, inliers and motion")
+    print(
+        "| rotation / translation bound | pairs accepted | rotation error median / 95 % / "
+        "worst | translation error median / 95 % / worst |"
+    )
+    print("|---|---:|---|---|")
+    for rot_deg, trans_cm in (
+        (0.5, 1.0),
+        (1.0, 2.0),
+        (1.5, 3.0),
+        (2.0, 4.0),
+        (3.0, 6.0),
+        (1e9, 1e9),
+    ):
+        ok = (data[:, 0] <= rot_deg) & (data[:, 1] <= trans_cm / 100)
+        label = "none" if rot_deg > 1e8 else f"{rot_deg:g}° / {trans_cm:g} cm"
+        if not ok.any():
+            print(f"| {label} | 0 | - | - |")
+            continue
+        r, d = data[ok, 2], data[ok, 3] * 100
+        print(
+            f"| {label} | {ok.sum()}/{len(data)} | {np.median(r):.2f} / "
+            f"{np.percentile(r, 95):.2f} / {r.max():.2f}° | {np.median(d):.1f} / "
+            f"{np.percentile(d, 95):.1f} / {d.max():.1f} cm |"
+        )
+
+
+NW_UCLA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kinect" / "nw_ucla"
+
+
+def nw_ucla() -> None:
+    """Each shared NW-UCLA take calibrated alone, then all of them pooled (the sensors did
+    not move between takes), with the default bounds: accepted, or the reason."""
+    if not NW_UCLA.exists():
+        print(f"{NW_UCLA} not found")
+        return
+    with tempfile.TemporaryDirectory() as tmp:
+        recs = []
+        for take in sorted({f.name[:11] for f in NW_UCLA.glob("*.json")}):
+            imported = load_nw_ucla(sorted(NW_UCLA.glob(f"{take}_v0*.json")))
+            rec = Path(tmp) / f"{take}.mcap"
+            write_take(imported, rec)
+            recs.append(rec)
+        for group in [[r] for r in recs] + [recs]:
+            label = " + ".join(r.stem for r in group)
+            try:
+                result = run_calibrate(CalibrateRequest(tuple(group), Path(tmp) / "nw.toml"), None)
+            except CalibrationError as exc:
+                reasons = "; ".join(line.split(": ")[1] for line in str(exc).splitlines()[1:])
+                print(f"| {label} | refused | {reasons} |")
+                continue
+            poses = ", ".join(
+                f"{n}: {p.rotation_spread_deg:.1f}° / {p.translation_spread_m * 100:.1f} cm"
+                for n, p in result.poses.items()
+                if p.fitted_against is not None
+            )
+            print(f"| {label} | calibrated ({result.frame_sets} sets) | {poses} |")
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[2, 3, 4])
     p.add_argument("--seconds", type=float, nargs="+", default=[6.0, 8.0])
     p.add_argument("--icp", action="store_true", help="also refine by ICP")
+    p.add_argument("--sweep", action="store_true", help="randomized synthetic takes")
+    p.add_argument("--bounds", action="store_true", help="the bootstrap bounds' choice")
+    p.add_argument("--nw-ucla", action="store_true", help="the shared NW-UCLA takes")
+    p.add_argument("--runs", type=int, default=8, help="takes per motion (--sweep, --bounds)")
     args = p.parse_args()
+    if args.sweep or args.bounds or args.nw_ucla:
+        print(f"machine: {os.cpu_count()} cores")
+        if args.sweep:
+            sweep(args.runs)
+        if args.bounds:
+            bounds(args.runs)
+        if args.nw_ucla:
+            nw_ucla()
+        return 0
     print(f"machine: {os.cpu_count()} cores")
     print("| take | sensors k1 / k2 / k3: rotation error | position error |")
     print("|---|---|---|")

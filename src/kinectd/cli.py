@@ -789,7 +789,7 @@ def _calibrate(args: argparse.Namespace) -> int:
             f"{pose.rotation_spread_deg:.2f} deg / {pose.translation_spread_m * 100:.1f} cm "
             "(bootstrap 95th percentile)\n"
         )
-    warnings = result.warnings(args.max_residual_mm)
+    warnings = result.warnings(args.max_residual_mm, request.params)
     for line in warnings:
         log.warning("%s", line)
     verdict = "check the warnings" if warnings or result.notes else "ok"

@@ -3,14 +3,20 @@
 ``board``: a ChArUco board held in front of the sensors (:mod:`kinectd.calibration.board`);
 every ``every``-th frame set is a placement, detected in each sensor's RGB.
 
-``skeleton``: someone walking around.
+``skeleton``: someone moving around (walking, turning, squatting, kicking...).
 
-The recording's frames are matched into frame sets (as ``kinectd fuse`` does), the skeletons
-of the sets every sensor took part in go to :func:`~kinectd.calibration.skeleton.calibrate_rig`
-(the first configured sensor keeps its pose), and the result is written as a new config
-file: the input config with every sensor's ``world_from_sensor`` replaced. Residuals per
-sensor in mm and a verdict against ``max_residual_mm`` are returned; nothing is written when
-calibration is impossible.
+The sensors calibrated are the recording's (:func:`rig_for`): without a config, those of
+the default rig it names keep their settings and the others become replay sensors; with a
+config, sensors it lacks or the recording lacks are named in the result's notes. The
+frames of every take are resampled on one timeline per take and pooled (a take that lacks
+a sensor contributes nothing to its pairs), the first sensor keeps its pose, and
+:func:`~kinectd.calibration.skeleton.calibrate_rig` places the others, accepting a pair's
+fit by its conditioning. The result is written as a new config file: the config with every
+calibrated sensor's ``world_from_sensor`` replaced and a comment under its name giving
+what it was fitted against and its uncertainty (bootstrap 95th percentile, degrees and
+centimetres). Residuals per sensor in mm and a verdict against ``max_residual_mm`` are
+returned; nothing is written when calibration is impossible, and the error names the
+takes, the sensor, the condition that failed and what would fix it.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from kinectd.calibration.skeleton import (
     SensorPose,
     SkeletonCalibrationParams,
     calibrate_rig,
+    compare,
 )
 from kinectd.calibration.timing import Track, common_timeline
 from kinectd.config import Config, Matrix4, SensorConfig, SensorDriver
@@ -61,12 +68,41 @@ class CalibrateResult:
     # sensors it lacks, recorded sensors the config lacks (each by name).
     notes: tuple[str, ...] = ()
 
-    def warnings(self, max_residual_mm: float) -> list[str]:
-        return [
+    def warnings(
+        self, max_residual_mm: float, params: SkeletonCalibrationParams | None = None
+    ) -> list[str]:
+        """Residuals above ``max_residual_mm``; with ``params``, also world-pose
+        uncertainties above its bootstrap bounds (each pair passed them; a sensor chained
+        through others adds up their spreads)."""
+        out = [
             f"{name}: residual {p.residual_m * 1000:.0f} mm > {max_residual_mm:.0f} mm"
             for name, p in self.poses.items()
             if p.residual_m * 1000 > max_residual_mm
         ]
+        if params is None:
+            return out
+        for name, p in self.poses.items():
+            rot, rot_bound = compare(p.rotation_spread_deg, params.max_rotation_spread_deg, "deg")
+            trans, trans_bound = compare(
+                p.translation_spread_m, params.max_translation_spread_m, "cm", 100
+            )
+            if (
+                p.rotation_spread_deg > params.max_rotation_spread_deg
+                or p.translation_spread_m > params.max_translation_spread_m
+            ):
+                out.append(
+                    f"{name}: uncertainty {rot} / {trans} > {rot_bound} / {trans_bound} in the "
+                    f"world frame, chained through {' -> '.join(self.chain(name))}: record "
+                    "longer or pool takes"
+                )
+        return out
+
+    def chain(self, name: str) -> list[str]:
+        """The sensors ``name``'s pose was chained through, from the reference."""
+        out = [name]
+        while (against := self.poses[out[-1]].fitted_against) is not None:
+            out.append(against)
+        return out[::-1]
 
 
 def timeline_arrays(
