@@ -20,6 +20,7 @@ Usage: python bench/calibration.py [--seeds 2 3 4] [--seconds 6 8] [--icp]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import tempfile
@@ -32,6 +33,7 @@ import numpy as np
 from kinectd.calibration.skeleton import (
     CalibrationError,
     RigCalibrationError,
+    SensorPose,
     SkeletonCalibrationParams,
     assess_pair,
     bootstrap_weights,
@@ -56,11 +58,17 @@ def errors(truth: Config, got: Config) -> list[tuple[float, float]]:
     return out
 
 
-def print_row(take: str, got: Config) -> None:
+def print_row(take: str, got: Config, poses: dict[str, SensorPose] | None = None) -> None:
     errs = errors(Config(), got)[1:]
     rot = " / ".join(f"{a:.2f}°" for a, _ in errs)
     pos = " / ".join(f"{d:.1f} cm" for _, d in errs)
-    print(f"| {take} | {rot} | {pos} |")
+    spread = "-"
+    if poses is not None:
+        spread = " / ".join(
+            f"{p.rotation_spread_deg:.2f}° {p.translation_spread_m * 100:.1f} cm"
+            for p in list(poses.values())[1:]
+        )
+    print(f"| {take} | {rot} | {pos} | {spread} |")
 
 
 SECONDS = (1.0, 2.0, 4.0, 8.0)
@@ -173,29 +181,38 @@ def bounds(runs: int) -> None:
 NW_UCLA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kinect" / "nw_ucla"
 
 
-def nw_ucla() -> None:
+def nw_ucla(folder: Path) -> None:
     """Each shared NW-UCLA take calibrated alone, then all of them pooled (the sensors did
     not move between takes), with the default bounds: accepted, or the reason."""
-    if not NW_UCLA.exists():
-        print(f"{NW_UCLA} not found")
+    if not folder.exists():
+        print(f"{folder} not found")
         return
     with tempfile.TemporaryDirectory() as tmp:
         recs = []
-        for take in sorted({f.name[:11] for f in NW_UCLA.glob("*.json")}):
-            imported = load_nw_ucla(sorted(NW_UCLA.glob(f"{take}_v0*.json")))
+        for take in sorted({f.name[:11] for f in folder.glob("*.json")}):
+            imported = load_nw_ucla(sorted(folder.glob(f"{take}_v0*.json")))
             rec = Path(tmp) / f"{take}.mcap"
             write_take(imported, rec)
             recs.append(rec)
-        for group in [[r] for r in recs] + [recs]:
+        default = SkeletonCalibrationParams()
+        loose = dataclasses.replace(default, inlier_m=0.1)
+        runs = [([r], default) for r in recs] + [(recs, default), (recs, loose)]
+        for group, params in runs:
             label = " + ".join(r.stem for r in group)
+            if params is loose:
+                label += " (--inlier-mm 100)"
+            request = CalibrateRequest(tuple(group), Path(tmp) / "nw.toml", params=params)
             try:
-                result = run_calibrate(CalibrateRequest(tuple(group), Path(tmp) / "nw.toml"), None)
+                result = run_calibrate(request, None)
             except CalibrationError as exc:
-                reasons = "; ".join(line.split(": ")[1] for line in str(exc).splitlines()[1:])
-                print(f"| {label} | refused | {reasons} |")
+                # Each sensor's line, up to its advice.
+                reasons = [line.split(": record")[0] for line in str(exc).splitlines()[1:]]
+                print(f"| {label} | refused | {'<br>'.join(reasons)} |")
                 continue
             poses = ", ".join(
-                f"{n}: {p.rotation_spread_deg:.1f}° / {p.translation_spread_m * 100:.1f} cm"
+                f"{n} against {p.fitted_against}: {p.supporting_sets} sets, residual "
+                f"{p.residual_m * 1000:.0f} mm, {p.rotation_spread_deg:.1f}° / "
+                f"{p.translation_spread_m * 100:.1f} cm"
                 for n, p in result.poses.items()
                 if p.fitted_against is not None
             )
@@ -209,21 +226,31 @@ def main() -> int:
     p.add_argument("--icp", action="store_true", help="also refine by ICP")
     p.add_argument("--sweep", action="store_true", help="randomized synthetic takes")
     p.add_argument("--bounds", action="store_true", help="the bootstrap bounds' choice")
-    p.add_argument("--nw-ucla", action="store_true", help="the shared NW-UCLA takes")
+    p.add_argument(
+        "--nw-ucla",
+        type=Path,
+        nargs="?",
+        const=NW_UCLA,
+        default=None,
+        help=f"the shared NW-UCLA takes (default folder {NW_UCLA})",
+    )
     p.add_argument("--runs", type=int, default=8, help="takes per motion (--sweep, --bounds)")
     args = p.parse_args()
-    if args.sweep or args.bounds or args.nw_ucla:
+    if args.sweep or args.bounds or args.nw_ucla is not None:
         print(f"machine: {os.cpu_count()} cores")
         if args.sweep:
             sweep(args.runs)
         if args.bounds:
             bounds(args.runs)
-        if args.nw_ucla:
-            nw_ucla()
+        if args.nw_ucla is not None:
+            nw_ucla(args.nw_ucla)
         return 0
     print(f"machine: {os.cpu_count()} cores")
-    print("| take | sensors k1 / k2 / k3: rotation error | position error |")
-    print("|---|---|---|")
+    print(
+        "| take | sensors k1 / k2 / k3: rotation error | position error | reported "
+        "uncertainty (bootstrap 95th percentile) |"
+    )
+    print("|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for seconds in args.seconds:
             for seed in args.seeds:
@@ -234,11 +261,12 @@ def main() -> int:
                 run_simulate(request, Config())
                 out = Path(tmp) / "rig.toml"
                 try:
-                    run_calibrate(CalibrateRequest((rec,), out), None)
+                    result = run_calibrate(CalibrateRequest((rec,), out), None)
                 except CalibrationError as exc:
-                    print(f"| {seconds:g} s, seed {seed} | refused: {exc} | |")
+                    reasons = [line.split(": record")[0] for line in str(exc).splitlines()[1:]]
+                    print(f"| {seconds:g} s, seed {seed} | refused: {'<br>'.join(reasons)} | | |")
                     continue
-                print_row(f"{seconds:g} s, seed {seed}", load_config(out))
+                print_row(f"{seconds:g} s, seed {seed}", load_config(out), result.poses)
                 if args.icp:
                     refined = Path(tmp) / "refined.toml"
                     run_refine(RefineRequest(rec, refined), load_config(out))

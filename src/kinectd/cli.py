@@ -245,8 +245,8 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     skel.add_argument(
         "--max-translation-spread-cm",
         type=float,
-        default=3.0,
-        help="refuse a pose whose bootstrap spread (95th percentile) is above (default 3)",
+        default=5.0,
+        help="refuse a pose whose bootstrap spread (95th percentile) is above (default 5)",
     )
     skel.add_argument(
         "--bootstrap",

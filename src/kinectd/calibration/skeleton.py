@@ -75,7 +75,7 @@ class SkeletonCalibrationParams:
     inlier_m: float = 0.06  # a set supports a pose when its median joint distance is below
     min_joints: int = 8  # tracked in both sensors, for a set to count
     min_sets: int = 30  # frame sets both sensors track, and that support the pose
-    min_inlier_fraction: float = 0.5  # of the sets both track, supporting the pose
+    min_inlier_fraction: float = 0.3  # of the sets both track, supporting the pose
     iterations: int = 100
     # Thinnest-direction std of the supporting joints / RMS residual of the fit.
     min_spread_to_noise: float = 1.5
@@ -84,7 +84,7 @@ class SkeletonCalibrationParams:
     bootstrap: int = 100  # resamples
     block_sets: int = 10  # consecutive frame sets resampled together
     max_rotation_spread_deg: float = 1.5  # 95th percentile over the resamples
-    max_translation_spread_m: float = 0.03
+    max_translation_spread_m: float = 0.05
     seed: int = 0
 
 
