@@ -83,11 +83,13 @@ def _takes_module() -> Any:
     return calibration_takes
 
 
-def _random_take(takes: Any, rng: np.random.Generator, motion: str) -> Any:
+def _random_take(takes: Any, rng: np.random.Generator, motion: str) -> tuple[Any, float, float]:
+    """A take and its (noise per axis m, seconds)."""
     sensors = int(rng.integers(3, 7))
     noise = float(rng.choice(NOISE_M))
     seconds = float(rng.choice(SECONDS))
-    return takes.make_take(motion, seconds, sensors, noise, int(rng.integers(1 << 30)))
+    take = takes.make_take(motion, seconds, sensors, noise, int(rng.integers(1 << 30)))
+    return take, noise, seconds
 
 
 def sweep(runs: int) -> None:
@@ -100,13 +102,16 @@ def sweep(runs: int) -> None:
         "worst | position error median / worst | error <= spread / <= 3x spread |"
     )
     print("|---|---:|---:|---|---|---|---|")
+    outcomes: dict[tuple[float, float], list[int]] = {}  # (noise, s) -> [accepted, takes]
     for motion in takes.MOTIONS:
         accepted, refused = 0, Counter[str]()
         rot: list[float] = []
         pos: list[float] = []
         within = within3 = 0
         for _ in range(runs):
-            take = _random_take(takes, rng, motion)
+            take, noise, seconds = _random_take(takes, rng, motion)
+            cell = outcomes.setdefault((noise, seconds), [0, 0])
+            cell[1] += 1
             try:
                 poses = calibrate_rig(take.joints, take.states, take.names, take.rig[0])
             except RigCalibrationError as exc:
@@ -114,6 +119,7 @@ def sweep(runs: int) -> None:
                 refused[first.value if first else "?"] += 1
                 continue
             accepted += 1
+            cell[0] += int(motion != "still")
             for name, truth in zip(take.names[1:], take.rig[1:], strict=True):
                 pose = poses[name]
                 r, d = takes.pose_errors(truth, pose.world_from_sensor)
@@ -129,6 +135,12 @@ def sweep(runs: int) -> None:
                 f"{max(pos):.1f} cm | {within}/{len(rot)} / {within3}/{len(rot)}"
             )
         print(f"| {motion} | {runs} | {accepted} | {why} | {stats} |")
+    print("\nmoving takes accepted / all takes (standing still counts as a take, never accepted)")
+    print("| noise per axis | " + " | ".join(f"{t:g} s" for t in SECONDS) + " |")
+    print("|---|" + "---:|" * len(SECONDS))
+    for noise in NOISE_M:
+        cells = [outcomes.get((noise, t), [0, 0]) for t in SECONDS]
+        print(f"| {noise * 100:g} cm | " + " | ".join(f"{a}/{n}" for a, n in cells) + " |")
 
 
 def bounds(runs: int) -> None:
@@ -141,7 +153,7 @@ def bounds(runs: int) -> None:
     rows: list[tuple[float, float, float, float]] = []  # spread deg, m; error deg, m
     for _ in range(runs):
         for motion in ("walk", "squat", "kick", "punch"):
-            take = _random_take(takes, rng, motion)
+            take, _, _ = _random_take(takes, rng, motion)
             weights = bootstrap_weights(len(take.joints), params.bootstrap, params.block_sets, 0)
             for s in range(1, len(take.names)):
                 a = assess_pair(take.joints, take.states, take.names, s, s - 1, params, weights)
