@@ -7,6 +7,7 @@ bootstrap uncertainty is of the size of the true error. Synthetic takes
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -127,6 +128,15 @@ def test_a_six_sensor_take_without_config_calibrates_all_six(
             assert "uncertainty" in printed
     text = out.read_text()
     assert text.count("# calibrate skeleton: against") == 5  # the uncertainty, per sensor
+    # The written config fuses every recorded sensor (no RGB here: geometric facing).
+    out.write_text(text.replace('detector = "both"', 'detector = "geometric"'))
+    fused = tmp_path / "six.fused.mcap"
+    args = ["fuse", str(rec), "--out", str(fused), "--no-baselines", "--extrinsics-from-config"]
+    capsys.readouterr()
+    assert main([*args, "--config", str(out)]) == 0
+    sets = re.search(r": (\d+) frame sets from", capsys.readouterr().out)
+    assert sets is not None
+    assert int(sets.group(1)) > 200  # of 240
 
 
 @pytest.mark.parametrize("seed", [11, 12, 13])
