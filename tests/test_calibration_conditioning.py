@@ -153,3 +153,27 @@ def test_the_reported_uncertainty_is_the_size_of_the_true_error(seed: int) -> No
         assert dist < 3 * pose.translation_spread_m, (name, dist, pose.translation_spread_m)
         assert pose.rotation_spread_deg < 1.5
         assert pose.translation_spread_m < 0.03
+
+
+def test_pooled_takes_still_too_short_count_the_frames_per_take() -> None:
+    a = make_take("walk", 10 / 30, 2, noise_m=0.01, seed=9)
+    b = make_take("squat", 12 / 30, 2, noise_m=0.01, seed=9)
+    joints = np.concatenate([a.joints, b.joints])
+    states = np.concatenate([a.states, b.states])
+    takes = np.repeat(np.array([0, 1], dtype=np.intp), [10, 12])
+    with pytest.raises(RigCalibrationError) as raised:
+        calibrate_rig(joints, states, a.names, a.rig[0], take_of_set=takes)
+    assert "the 2 takes have 22 frames of k1 seen with k0 (10 + 12), at least 30" in str(
+        raised.value
+    )
+    assert "pool more takes" in str(raised.value)
+
+
+def test_the_bootstrap_is_deterministic() -> None:
+    take = make_take("kick", 4.0, 3, noise_m=0.01, seed=10)
+    first = calibrate_rig(take.joints, take.states, take.names, take.rig[0])
+    again = calibrate_rig(take.joints, take.states, take.names, take.rig[0])
+    for name in take.names:
+        assert first[name].rotation_spread_deg == again[name].rotation_spread_deg
+        assert first[name].translation_spread_m == again[name].translation_spread_m
+        np.testing.assert_array_equal(first[name].world_from_sensor, again[name].world_from_sensor)

@@ -293,6 +293,8 @@ def bootstrap_weights(
 ) -> FloatArray:
     """(B, T) how often each frame set is drawn in each moving-block resample: blocks of
     ``block_sets`` consecutive sets of one take, drawn with replacement until T sets."""
+    if sets == 0 or block_sets < 1:
+        return np.ones((resamples, sets))
     rng = np.random.default_rng(seed)
     takes = np.zeros(sets, dtype=np.intp) if take_of_set is None else take_of_set
     starts = np.array(
@@ -422,13 +424,18 @@ def compare(value: float, bound: float, unit: str, scale: float = 1.0) -> tuple[
 
 
 def _frames_reason(a: PairAssessment, params: SkeletonCalibrationParams) -> str:
-    per_take = ""
     if len(a.sets_by_take) > 1:
-        per_take = f" ({' + '.join(str(n) for n in a.sets_by_take)} over the takes)"
+        per_take = " + ".join(str(n) for n in a.sets_by_take)
+        return (
+            f"{Condition.FRAMES.value}: the {len(a.sets_by_take)} takes have "
+            f"{a.candidate_sets} frames of {a.source} seen with {a.target} ({per_take}), at "
+            f"least {params.min_sets} are needed: record longer, or pool more takes: "
+            f"{POOLING_HINT}"
+        )
     return (
         f"{Condition.FRAMES.value}: the take has {a.candidate_sets} frames of {a.source} seen "
-        f"with {a.target}{per_take}, at least {params.min_sets} are needed: record longer, or "
-        f"pool takes: {POOLING_HINT}"
+        f"with {a.target}, at least {params.min_sets} are needed: record longer, or pool "
+        f"takes: {POOLING_HINT}"
     )
 
 
