@@ -103,6 +103,7 @@ def sweep(runs: int) -> None:
     )
     print("|---|---:|---:|---|---|---|---|")
     outcomes: dict[tuple[float, float], list[int]] = {}  # (noise, s) -> [accepted, takes]
+    moving_refused: list[str] = []
     for motion in takes.MOTIONS:
         accepted, refused = 0, Counter[str]()
         rot: list[float] = []
@@ -117,6 +118,11 @@ def sweep(runs: int) -> None:
             except RigCalibrationError as exc:
                 first = exc.refusals[0].refused if exc.refusals else None
                 refused[first.value if first else "?"] += 1
+                if motion != "still":
+                    moving_refused.append(
+                        f"{motion}, {noise * 100:g} cm, {seconds:g} s: "
+                        f"{first.value if first else '?'}"
+                    )
                 continue
             accepted += 1
             cell[0] += int(motion != "still")
@@ -141,6 +147,7 @@ def sweep(runs: int) -> None:
     for noise in NOISE_M:
         cells = [outcomes.get((noise, t), [0, 0]) for t in SECONDS]
         print(f"| {noise * 100:g} cm | " + " | ".join(f"{a}/{n}" for a, n in cells) + " |")
+    print("\nmoving takes refused:\n" + "\n".join(moving_refused))
 
 
 def bounds(runs: int) -> None:
@@ -173,6 +180,7 @@ def bounds(runs: int) -> None:
         (0.5, 1.0),
         (1.0, 2.0),
         (1.5, 3.0),
+        (1.5, 5.0),  # the defaults
         (2.0, 4.0),
         (3.0, 6.0),
         (1e9, 1e9),
