@@ -177,3 +177,35 @@ def test_the_bootstrap_is_deterministic() -> None:
         assert first[name].rotation_spread_deg == again[name].rotation_spread_deg
         assert first[name].translation_spread_m == again[name].translation_spread_m
         np.testing.assert_array_equal(first[name].world_from_sensor, again[name].world_from_sensor)
+
+
+def test_with_a_config_the_recorded_sensors_are_calibrated_and_mismatches_named(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    take = make_take("walk", 8.0, 4, noise_m=0.01, seed=14)
+    rec = write(take, tmp_path / "four.mcap")
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(
+        "".join(
+            f'[[sensors]]\nname = "{n}"\ndriver = "sim"\nposition_m = [{x}, 1, 2]\n'
+            "target_m = [0, 1, 0]\n"
+            for n, x in (("k1", 0), ("k0", 1), ("k9", 2))
+        )
+    )
+    out = tmp_path / "calibrated.toml"
+    code = main(["calibrate", "skeleton", str(rec), "--out", str(out), "--config", str(cfg)])
+    assert code == 0
+    assert "config sensors k9 are not in the recording" in caplog.text
+    assert "recorded sensors k2, k3 are not in the config" in caplog.text
+    written = load_config(out)
+    assert [s.name for s in written.sensors] == ["k1", "k0", "k9", "k2", "k3"]
+    poses = {s.name: s.calibration().world_from_sensor for s in written.sensors}
+    configured = {s.name: s.calibration().world_from_sensor for s in load_config(cfg).sensors}
+    # The config's first recorded sensor is the reference and keeps its pose; k9 is kept.
+    np.testing.assert_allclose(poses["k1"], configured["k1"], atol=1e-8)
+    np.testing.assert_allclose(poses["k9"], configured["k9"], atol=1e-8)
+    for name in ("k0", "k2", "k3"):
+        truth = invert_rigid(take.rig[1]) @ take.rig[int(name[1])]
+        angle, dist = pose_errors(truth, invert_rigid(poses["k1"]) @ poses[name])
+        assert angle < 1.0, name
+        assert dist < 0.02, name
