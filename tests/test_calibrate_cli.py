@@ -1,6 +1,7 @@
 """``kinectd calibrate skeleton`` on a simulated walk: a config is written that loads, the
-reference sensor keeps its pose, the others land near the simulated rig; bad input writes
-nothing."""
+reference sensor keeps its pose, the others land near the simulated rig; a config of
+another rig still calibrates the recorded sensors and names the mismatch (refusals that
+write nothing: tests/test_calibration_conditioning.py)."""
 
 from __future__ import annotations
 

@@ -18,8 +18,11 @@ from kinectd.calibration.skeleton import (
     CalibrationError,
     Condition,
     RigCalibrationError,
+    SensorPose,
+    SkeletonCalibrationParams,
     calibrate_rig,
     compare,
+    thickness_m,
 )
 from kinectd.cli import main
 from kinectd.config import load_config
@@ -37,6 +40,9 @@ def _relative_errors(take: Take, poses: dict[str, np.ndarray]) -> list[tuple[flo
 
 def test_a_squat_thin_in_one_direction_calibrates_within_1_deg_and_2_cm() -> None:
     take = make_take("squat", 8.0, 4, noise_m=0.01, seed=3)
+    # Thin: the thickness rule of before issue 17 (0.25 m) refused this take.
+    tracked = take.joints[:, 0].reshape(-1, 3)
+    assert thickness_m(tracked) < 0.15
     poses = calibrate_rig(take.joints, take.states, take.names, take.rig[0])
     for name, truth in zip(take.names, take.rig, strict=True):
         angle, dist = pose_errors(truth, poses[name].world_from_sensor)
@@ -209,3 +215,19 @@ def test_with_a_config_the_recorded_sensors_are_calibrated_and_mismatches_named(
         angle, dist = pose_errors(truth, invert_rigid(poses["k1"]) @ poses[name])
         assert angle < 1.0, name
         assert dist < 0.02, name
+
+
+def test_a_chained_sensor_above_the_bounds_is_warned_with_its_chain() -> None:
+    from kinectd.offline.calibrate import CalibrateResult
+
+    eye = np.eye(4)
+    poses = {
+        "k0": SensorPose(eye, None, 0.0, 0),
+        "k1": SensorPose(eye, "k0", 0.03, 100, 1.0, 0.04),
+        "k2": SensorPose(eye, "k1", 0.03, 100, 1.2, 0.062),
+    }
+    warnings = CalibrateResult(poses, 100).warnings(100.0, SkeletonCalibrationParams())
+    assert warnings == [
+        "k2: uncertainty 1.2 deg / 6.2 cm > 1.5 deg / 5.0 cm in the world frame, chained "
+        "through k0 -> k1 -> k2: record longer or pool takes"
+    ]
