@@ -13,7 +13,11 @@ Skeleton-only fusion end to end, on real Kinect output recorded elsewhere:
    frames of each of the 19 bones, mean over bones) and the paper's ground-truth-free
    metrics (mean |bone length - ideal|, jitter).
 
-Usage: python bench/nw_ucla.py [--inlier-mm 100] [--min-sets 20]
+Usage: python bench/nw_ucla.py [--inlier-mm 100] [--min-sets 20] [--max-rotation-spread-deg 5]
+       [--max-translation-spread-cm 25]
+
+(The bootstrap bounds are loosened here: the default ones refuse these triplets, whose poses
+are uncertain by 3-4 degrees and 15-17 cm; docs/calibration.md.)
 """
 
 from __future__ import annotations
@@ -122,6 +126,8 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--inlier-mm", type=float, default=100.0)
     p.add_argument("--min-sets", type=int, default=20)
+    p.add_argument("--max-rotation-spread-deg", type=float, default=5.0)
+    p.add_argument("--max-translation-spread-cm", type=float, default=25.0)
     args = p.parse_args()
     if not DATA.exists():
         print(f"{DATA} not found")
@@ -129,6 +135,8 @@ def main() -> int:
     params = SkeletonCalibrationParams(
         inlier_m=args.inlier_mm / 1000,
         min_sets=args.min_sets,
+        max_rotation_spread_deg=args.max_rotation_spread_deg,
+        max_translation_spread_m=args.max_translation_spread_cm / 100,
     )
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
