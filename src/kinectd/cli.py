@@ -192,7 +192,9 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "--config", type=Path, default=None, help="fusion settings (default: built-in)"
     )
     skel = cal_sub.add_parser(
-        "skeleton", help="from someone walking around the space (no board needed)"
+        "skeleton",
+        help="from someone moving around the space: walking, turning, squatting (no board "
+        "needed); prints each pose's uncertainty",
     )
     skel.add_argument(
         "recordings",
