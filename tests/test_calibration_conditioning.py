@@ -224,10 +224,10 @@ def test_a_chained_sensor_above_the_bounds_is_warned_with_its_chain() -> None:
     poses = {
         "k0": SensorPose(eye, None, 0.0, 0),
         "k1": SensorPose(eye, "k0", 0.03, 100, 1.0, 0.04),
-        "k2": SensorPose(eye, "k1", 0.03, 100, 1.2, 0.062),
+        "k2": SensorPose(eye, "k1", 0.03, 100, 2.4, 0.13),
     }
     warnings = CalibrateResult(poses, 100).warnings(100.0, SkeletonCalibrationParams())
     assert warnings == [
-        "k2: uncertainty 1.2 deg / 6.2 cm > 1.5 deg / 5.0 cm in the world frame, chained "
+        "k2: uncertainty 2.4 deg / 13 cm > 2.0 deg / 10 cm in the world frame, chained "
         "through k0 -> k1 -> k2: record longer or pool takes"
     ]

@@ -241,14 +241,15 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     skel.add_argument(
         "--max-rotation-spread-deg",
         type=float,
-        default=1.5,
-        help="refuse a pose whose bootstrap spread (95th percentile) is above (default 1.5)",
+        default=2.0,
+        help="refuse a pose whose bootstrap spread (95th percentile) is above (default 2)",
     )
     skel.add_argument(
         "--max-translation-spread-cm",
         type=float,
-        default=5.0,
-        help="refuse a pose whose bootstrap spread (95th percentile) is above (default 5)",
+        default=10.0,
+        help="refuse a pose whose bootstrap spread (95th percentile) is above (default 10; "
+        "mostly the rotation's spread seen from the sensor's distance: 2 deg at 3 m is 10 cm)",
     )
     skel.add_argument(
         "--bootstrap",

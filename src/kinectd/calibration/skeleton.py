@@ -83,8 +83,8 @@ class SkeletonCalibrationParams:
     min_motion_to_noise: float = 1.5
     bootstrap: int = 100  # resamples
     block_sets: int = 10  # consecutive frame sets resampled together
-    max_rotation_spread_deg: float = 1.5  # 95th percentile over the resamples
-    max_translation_spread_m: float = 0.05
+    max_rotation_spread_deg: float = 2.0  # 95th percentile over the resamples
+    max_translation_spread_m: float = 0.10
     seed: int = 0
 
 
