@@ -27,9 +27,10 @@ The bootstrap spread is also each pose's reported uncertainty: the resamples are
 over the frame sets and shared by every pair, so a chained sensor's spread in the world
 frame includes the spread of the sensors it was chained through.
 
-Sensor ``reference`` keeps its pose; every other sensor is fitted against it, or (when they
-never see the actor's front at the same time) against an already calibrated sensor they
-share most support with, so sensors chain around the ring.
+Sensor ``reference`` keeps its pose; every other sensor is fitted against it, or against an
+already calibrated sensor, so sensors chain around the ring: at each step the accepted pair
+whose world pose would be the most certain (its bootstrap spread composed through the chain)
+places its sensor.
 
 Pure: arrays in, poses out. Shapes: T frame sets, C sensors, J joints, N points, B
 bootstrap resamples.
@@ -523,7 +524,9 @@ def calibrate_rig(
     world_boot = {ref: np.repeat(world_from_reference[None], params.bootstrap, axis=0)}
     cache: dict[tuple[int, int], PairAssessment] = {}
     while len(poses) < len(names):
-        best = _place_one(joints, states, names, poses, params, weights, take_of_set, cache)
+        best = _place_one(
+            joints, states, names, poses, world_boot, params, weights, take_of_set, cache
+        )
         if best is None or best.refused is not None or best.fit is None or best.bootstrap is None:
             raise RigCalibrationError(_refusals(names, poses, cache))
         known = poses[best.target].world_from_sensor
@@ -542,14 +545,16 @@ def _place_one(
     states: npt.NDArray[np.uint8],
     names: Sequence[str],
     poses: dict[str, SensorPose],
+    world_boot: dict[str, FloatArray],
     params: SkeletonCalibrationParams,
     weights: FloatArray,
     take_of_set: IntArray | None,
     cache: dict[tuple[int, int], PairAssessment],
 ) -> PairAssessment | None:
-    """The accepted pair (uncalibrated sensor, calibrated one) with the most support, else
-    the refused pair that came furthest."""
-    best: PairAssessment | None = None
+    """The accepted pair (uncalibrated sensor, calibrated one) whose world pose would be the
+    most certain (the chain's bootstrap spread, so a direct fit beats a long chain of
+    slightly better-supported ones), else the refused pair that came furthest."""
+    best: tuple[tuple[int, float, int], PairAssessment] | None = None
     for s, name in enumerate(names):
         if name in poses:
             continue
@@ -559,18 +564,30 @@ def _place_one(
             if (s, c) not in cache:
                 cache[s, c] = assess_pair(joints, states, names, s, c, params, weights, take_of_set)
             a = cache[s, c]
-            if best is None or _rank(a) > _rank(best):
-                best = a
-    return best
+            key = _rank(a, _world_rotation_spread(a, poses, world_boot))
+            if best is None or key > best[0]:
+                best = (key, a)
+    return None if best is None else best[1]
+
+
+def _world_rotation_spread(
+    a: PairAssessment, poses: dict[str, SensorPose], world_boot: dict[str, FloatArray]
+) -> float:
+    """The rotation spread (deg) of the world pose ``a`` would give (0 if refused)."""
+    if a.refused is not None or a.fit is None or a.bootstrap is None:
+        return 0.0
+    world = poses[a.target].world_from_sensor @ a.fit.target_from_source
+    return spread(world_boot[a.target] @ a.bootstrap, world)[0]
 
 
 _ORDER = [Condition.FRAMES, Condition.INLIERS, Condition.MOTION, Condition.UNSTABLE, None]
 
 
-def _rank(a: PairAssessment) -> tuple[int, int]:
-    """Accepted first, then by how far the tests got, then by support."""
+def _rank(a: PairAssessment, world_rotation_spread_deg: float = 0.0) -> tuple[int, float, int]:
+    """Accepted first, then by how far the tests got; accepted ones by the certainty of the
+    world pose they give, refused ones by support."""
     supporting = a.fit.supporting_sets if a.fit is not None else a.candidate_sets
-    return _ORDER.index(a.refused), supporting
+    return _ORDER.index(a.refused), -world_rotation_spread_deg, supporting
 
 
 def _refusals(
