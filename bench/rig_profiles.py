@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.calibration.skeleton import kabsch
 from kinectd.fusion.types import SensorCalibration
 from kinectd.sim.kinect import KinectNoise
 from kinectd.sim.profiles import RigProfile, RigProfileParams, profile_clocks, profile_params
@@ -188,18 +189,6 @@ def pair_frames(
     return ia, ib[ia]
 
 
-def rigid_fit(source_m: FloatArray, target_m: FloatArray) -> FloatArray:
-    """4 x 4 rigid transform minimising sum |T source - target|^2 (Kabsch), (N, 3) each."""
-    cs, ct = source_m.mean(axis=0), target_m.mean(axis=0)
-    u, _, vt = np.linalg.svd((source_m - cs).T @ (target_m - ct))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    out = np.eye(4)
-    out[:3, :3] = rotation
-    out[:3, 3] = ct - rotation @ cs
-    return out
-
-
 def aligned_distances_m(source_m: FloatArray, target_m: FloatArray) -> FloatArray:
     """(N,) distances after the rigid fit of source onto target, refitted twice on the
     points within INLIER_M (the first fit uses every point)."""
@@ -208,7 +197,7 @@ def aligned_distances_m(source_m: FloatArray, target_m: FloatArray) -> FloatArra
     for _ in range(3):
         if np.count_nonzero(use) < 3:
             break
-        t = rigid_fit(source_m[use], target_m[use])
+        t = kabsch(source_m[use], target_m[use])
         dist = np.linalg.norm(source_m @ t[:3, :3].T + t[:3, 3] - target_m, axis=1)
         use = dist < INLIER_M
     return dist
