@@ -660,8 +660,11 @@ def test_live_sets_leave_within_the_wait_budget(
     lag_ns = max(link_ns.values()) + 5 * MS
     due_ns = PERIOD_NS // 2 + lag_ns
     assert max(delays_ns[1:], default=0) <= params.wait_budget_ns + due_ns + 2 * MS
-    # The first set waits for the grid too, whose first centre may precede the first frame.
-    assert delays_ns[0] <= params.wait_budget_ns + lag_ns + PERIOD_NS // 2 + 2 * MS
+    # The first set waits for the grid too (laid once every sensor's first frame is in, or
+    # the budget but at least a period has passed), whose first centre may precede the
+    # first frame by half a period.
+    grid_wait_ns = max(params.wait_budget_ns, PERIOD_NS)
+    assert delays_ns[0] <= grid_wait_ns + lag_ns + PERIOD_NS // 2 + 2 * MS
     # ... and never later than the lag that was measured for the sensors.
     measured_ns = max(v for v in matcher.arrival_lags_ns.values() if v is not None)
     assert measured_ns <= lag_ns
