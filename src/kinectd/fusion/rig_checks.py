@@ -20,6 +20,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import numpy.typing as npt
 
+from kinectd.evaluation.metrics import sensor_disagreement_m
+
 FloatArray = npt.NDArray[np.float64]
 
 # Above every calibrated rig measured (at most 15 cm), below a wrong pose or clock.
@@ -75,15 +77,8 @@ def set_disagreement_m(joints_m: npt.ArrayLike, tracked: npt.ArrayLike) -> float
     Returns:
         Metres; NaN when no two sensors track a common joint.
     """
-    a = np.asarray(joints_m, dtype=np.float64)
-    ok = np.asarray(tracked, dtype=bool) & np.isfinite(a).all(axis=-1)
-    distances = [
-        np.linalg.norm(a[c1, both] - a[c2, both], axis=-1)
-        for c1 in range(a.shape[0])
-        for c2 in range(c1 + 1, a.shape[0])
-        if (both := ok[c1] & ok[c2]).any()
-    ]
-    return float(np.median(np.concatenate(distances))) if distances else float("nan")
+    # kinectd evaluate's metric over one frame set.
+    return sensor_disagreement_m(np.asarray(joints_m)[None], np.asarray(tracked)[None])
 
 
 def median_disagreement_m(per_set_m: Sequence[float]) -> float:
