@@ -13,8 +13,17 @@ with the default bounds: per motion, how many are accepted, why the others are r
 the median and worst error of the accepted poses, and how often the true error is within
 the reported uncertainty (bootstrap 95th percentile) and within 3x it.
 
+``--profiles``: simulated takes of both rig profiles (``kinect_v1``, ``azure``; walk, turn,
+punches; a random ring of 2-4 sensors, 2-3.5 m, at a random angle; a random seed) through
+``kinectd calibrate skeleton`` three ways in the same run: the stamps and the plain fit
+(before), the take's own timeline (frame-locked for the hardware-synced Azure profile) and
+the plain fit, and the default (timeline and per-joint offsets). Errors are of each
+sensor's pose relative to the reference's, against the simulated rig: median, 90th
+percentile and worst, and how often within the reported uncertainty.
+
 Usage: python bench/calibration.py [--seeds 2 3 4] [--seconds 6 8] [--icp]
        python bench/calibration.py --sweep --bounds [--runs 8] [--nw-ucla]
+       python bench/calibration.py --profiles [--runs 6] [--seconds 6]
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from kinectd.calibration.skeleton import (
     CalibrationError,
@@ -39,12 +49,17 @@ from kinectd.calibration.skeleton import (
     bootstrap_weights,
     calibrate_rig,
 )
+from kinectd.calibration.timing import TimeAlignment
 from kinectd.config import Config, load_config
 from kinectd.geometry.camera import invert_rigid
 from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
 from kinectd.offline.importers import load_nw_ucla, write_take
 from kinectd.offline.refine import RefineRequest, run_refine
 from kinectd.offline.simulate import SimulateRequest, run_simulate
+from kinectd.recording.frames import recorded_frames
+from kinectd.sim.profiles import RigProfile
+
+FloatArray = npt.NDArray[np.float64]
 
 
 def errors(truth: Config, got: Config) -> list[tuple[float, float]]:
@@ -150,6 +165,91 @@ def sweep(runs: int) -> None:
     print("\nmoving takes refused:\n" + "\n".join(moving_refused))
 
 
+PROFILE_MOTIONS = ("walk_circle", "turn_in_place", "punches")
+PROFILE_WAYS = {
+    "stamps, plain fit": (TimeAlignment.STAMPS, float("inf")),
+    "take's timeline, plain fit": (None, float("inf")),
+    "default": (None, SkeletonCalibrationParams().min_offset_share),
+}
+
+
+def _relative_errors(
+    recording: Path, poses: dict[str, SensorPose]
+) -> list[tuple[float, float, SensorPose]]:
+    """Per non-reference sensor: (rotation error deg, position error m, its pose), of its
+    pose relative to the reference's, against the recording's simulated rig."""
+    truth: dict[str, FloatArray] = {}
+    for frame in recorded_frames(recording):
+        truth.setdefault(frame.sensor, frame.calibration.world_from_sensor)
+    names = list(poses)
+    ref = names[0]
+    out = []
+    for name in names[1:]:
+        want = invert_rigid(truth[ref]) @ truth[name]
+        got = invert_rigid(poses[ref].world_from_sensor) @ poses[name].world_from_sensor
+        r = want[:3, :3].T @ got[:3, :3]
+        angle = float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1, 1))))
+        out.append((angle, float(np.linalg.norm(want[:3, 3] - got[:3, 3])), poses[name]))
+    return out
+
+
+def profile_sweep(runs: int, seconds: float) -> None:
+    """Both rig profiles, three ways each (module docstring)."""
+    rng = np.random.default_rng(7)
+    print(f"{seconds:g} s takes, {runs} per motion and profile")
+    print(
+        "| profile | way | pairs | rotation error median / p90 / worst | position error "
+        "median / p90 / worst | error <= spread | takes refused |"
+    )
+    print("|---|---|---:|---|---|---:|---:|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for profile in RigProfile:
+            rows: dict[str, list[tuple[float, float, SensorPose]]] = {w: [] for w in PROFILE_WAYS}
+            refused = Counter[str]()
+            for motion in PROFILE_MOTIONS:
+                for run in range(runs):
+                    rec = Path(tmp) / f"{profile.value}_{motion}_{run}.mcap"
+                    request = SimulateRequest(
+                        f"builtin:{motion}",
+                        rec,
+                        seconds=seconds,
+                        sensors=int(rng.integers(2, 5)),
+                        seed=int(rng.integers(1 << 30)),
+                        with_rgb=False,
+                        with_depth=False,
+                        rig_radius_m=float(rng.uniform(2.0, 3.5)),
+                        rig_rotation_deg=float(rng.uniform(0.0, 360.0)),
+                        rig_profile=profile,
+                    )
+                    run_simulate(request, Config())
+                    for way, (alignment, share) in PROFILE_WAYS.items():
+                        params = SkeletonCalibrationParams(min_offset_share=share)
+                        calib = CalibrateRequest(
+                            (rec,), Path(tmp) / "rig.toml", params=params, alignment=alignment
+                        )
+                        try:
+                            result = run_calibrate(calib, None)
+                        except CalibrationError:
+                            refused[way] += 1
+                            continue
+                        rows[way] += _relative_errors(rec, result.poses)
+            for way, got in rows.items():
+                print(f"| {profile.value} | {way} | {_error_cells(got)} | {refused[way]} |")
+
+
+def _error_cells(rows: list[tuple[float, float, SensorPose]]) -> str:
+    if not rows:
+        return "0 | - | - | -"
+    rot = np.array([r for r, _, _ in rows])
+    pos = np.array([d for _, d, _ in rows]) * 100
+    within = sum(r <= p.rotation_spread_deg and d <= p.translation_spread_m for r, d, p in rows)
+    return (
+        f"{len(rows)} | {np.median(rot):.2f} / {np.percentile(rot, 90):.2f} / {rot.max():.2f}°"
+        f" | {np.median(pos):.1f} / {np.percentile(pos, 90):.1f} / {pos.max():.1f} cm"
+        f" | {within}/{len(rows)}"
+    )
+
+
 def bounds(runs: int) -> None:
     """The bootstrap bounds' choice: sensor pairs (neighbours on the ring) of randomized
     moving takes, assessed with the bootstrap bounds off; for candidate bounds, the share
@@ -246,6 +346,7 @@ def main() -> int:
     p.add_argument("--icp", action="store_true", help="also refine by ICP")
     p.add_argument("--sweep", action="store_true", help="randomized synthetic takes")
     p.add_argument("--bounds", action="store_true", help="the bootstrap bounds' choice")
+    p.add_argument("--profiles", action="store_true", help="both rig profiles, before and after")
     p.add_argument(
         "--nw-ucla",
         type=Path,
@@ -254,8 +355,15 @@ def main() -> int:
         default=None,
         help=f"the shared NW-UCLA takes (default folder {NW_UCLA})",
     )
-    p.add_argument("--runs", type=int, default=8, help="takes per motion (--sweep, --bounds)")
+    p.add_argument(
+        "--runs", type=int, default=8, help="takes per motion (--sweep, --bounds, --profiles)"
+    )
     args = p.parse_args()
+    if args.profiles:
+        print(f"machine: {os.cpu_count()} cores")
+        for seconds in args.seconds:
+            profile_sweep(args.runs, seconds)
+        return 0
     if args.sweep or args.bounds or args.nw_ucla is not None:
         print(f"machine: {os.cpu_count()} cores")
         if args.sweep:

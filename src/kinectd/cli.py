@@ -7,6 +7,7 @@ code that installs signal handlers, reads the environment or calls sys.exit.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import sys
@@ -195,6 +196,12 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         help="wide-csv / k4abt: the sensor of each file, once per file in order (default: the "
         "file stems)",
     )
+    imp.add_argument(
+        "--hardware-sync",
+        action="store_true",
+        help="wide-csv / k4abt: the sensors were hardware-synced (Azure Kinect sync cables): "
+        "written as metadata sync=hardware, so calibrate skeleton locks their frames",
+    )
     table = imp.add_argument_group("wide-csv")
     table.add_argument(
         "--topology",
@@ -298,6 +305,16 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         type=int,
         default=100,
         help="bootstrap resamples of the frame sets for the poses' uncertainty (default 100)",
+    )
+    skel.add_argument(
+        "--sync",
+        choices=["auto", "stamps", "frame-locked"],
+        default="auto",
+        help="how the sensors' frames are put on one timeline: stamps (taken as "
+        "simultaneous), frame-locked (hardware-synced sensors: each moved onto the first "
+        "one's frame grid, cancelling their latency difference), auto (default): "
+        "frame-locked for takes whose metadata says sync=hardware (the simulator's azure "
+        "profile, import --hardware-sync)",
     )
     _add_config(skel)
     board = cal_sub.add_parser("board", help="from a ChArUco board held in front of the sensors")
@@ -729,6 +746,7 @@ def _calibrate_board(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
+    from kinectd.calibration.timing import HARDWARE_SYNC, SYNC_METADATA_KEY
     from kinectd.offline.importers import TakeImportError, with_clock_offsets, write_take
     from kinectd.progress import terminal_progress
 
@@ -741,6 +759,10 @@ def _import(args: argparse.Namespace) -> int:
     except TakeImportError as exc:
         log.error("nothing written: %s", exc)
         return 1
+    if args.hardware_sync:
+        take = dataclasses.replace(
+            take, metadata={**take.metadata, SYNC_METADATA_KEY: HARDWARE_SYNC}
+        )
     with terminal_progress("import") as progress:
         frames = write_take(take, args.out, progress)
     lines = [
@@ -768,6 +790,8 @@ def _import_misuse(args: argparse.Namespace) -> str:
         return "--sensor is for wide-csv and k4abt (the other formats name their sensors)"
     if args.body is not None and args.format not in ("ntu", "wide-csv", "k4abt"):
         return "--body is for ntu, wide-csv and k4abt"
+    if args.hardware_sync and args.format not in ("wide-csv", "k4abt"):
+        return "--hardware-sync is for wide-csv and k4abt"
     if args.format != "wide-csv":
         given = [o for o in table_options if getattr(args, o) != defaults[o]]
         if given:
@@ -864,6 +888,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     if args.method == "icp":
         return _calibrate_icp(args)
     from kinectd.calibration.skeleton import CalibrationError, SkeletonCalibrationParams
+    from kinectd.calibration.timing import TimeAlignment
     from kinectd.config import load_config
     from kinectd.offline.calibrate import CalibrateRequest, run_calibrate
 
@@ -880,6 +905,7 @@ def _calibrate(args: argparse.Namespace) -> int:
             max_translation_spread_m=args.max_translation_spread_cm / 100,
             bootstrap=args.bootstrap,
         ),
+        alignment=None if args.sync == "auto" else TimeAlignment(args.sync),
     )
     try:
         result = run_calibrate(request, load_config(args.config) if args.config else None)

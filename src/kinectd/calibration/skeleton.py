@@ -9,6 +9,16 @@ set's tracked joints, its support the sets whose joints it maps within ``inlier_
 over joints). Sets with a mirrored view disagree with the consistent majority and drop out;
 the pose is then re-fitted on every joint of every supporting set.
 
+Each sensor's tracker places a joint with its own constant error (the body tracker's learned
+offset, seen from that side): a joint the two sensors place a centimetre apart pulls the
+rigid fit by a lever of the joint's distance from the body's centre. So the final fit also
+estimates one constant offset per joint (and per labelling: a mirrored view's joints are
+other slots), shrunk towards zero by how well the data tell it from the noise (an empirical
+Bayes estimate: the offsets' spread over the joints against each mean's sampling variance,
+the latter from block means since tracker noise is correlated in time). With no such bias
+the shrinkage removes the offsets and the fit is the plain one; on the simulated Azure
+profile it takes the median rotation error from 0.52 to 0.31 deg (docs/calibration.md).
+
 A pair's fit is accepted when the problem is well conditioned (:func:`assess_pair`), tested
 in this order, the first failure being the reason given:
 
@@ -82,6 +92,11 @@ class SkeletonCalibrationParams:
     min_spread_to_noise: float = 1.5
     # RMS of the joints' movement about their own mean position / RMS residual of the fit.
     min_motion_to_noise: float = 1.5
+    # The per-joint offsets are fitted when they explain at least this share of the plain
+    # fit's squared residual: the sensors' disagreement is then mostly a constant per joint
+    # (module docstring); a smaller share is mostly noise that varies with the view and the
+    # pose, which the offsets would follow instead, costing the rotation its lever.
+    min_offset_share: float = 0.25
     bootstrap: int = 100  # resamples
     block_sets: int = 10  # consecutive frame sets resampled together
     max_rotation_spread_deg: float = 2.0  # 95th percentile over the resamples
@@ -101,6 +116,8 @@ class PairFit:
     target_m: FloatArray  # (N, 3) the same joints in the target frame
     set_of_point: IntArray  # (N,) the frame set each correspondence comes from
     joint_of_point: IntArray  # (N,) the target's joint index
+    # (N, 3) the per-joint offset the pose was fitted with (target minus it), 0 where none.
+    offset_of_point: FloatArray | None = None
 
 
 def kabsch(source_m: FloatArray, target_m: FloatArray) -> FloatArray:
@@ -205,6 +222,15 @@ def _ransac(pair: _Pair, params: SkeletonCalibrationParams) -> PairFit | None:
     support = _support(m, pair, params)
     if len(support.sets) < params.min_sets:
         return None
+    group = support.joint_of_point + KINECT_V1.num_joints * support.mirrored_of_point
+    with_offsets, offsets = fit_with_joint_offsets(
+        support.source, support.target, group, support.set_of_point // params.block_sets
+    )
+    plain = _apply(m, support.source) - support.target
+    share = float(np.mean(np.sum(offsets**2, 1)) / max(np.mean(np.sum(plain**2, 1)), 1e-12))
+    used: FloatArray | None = None
+    if share >= params.min_offset_share:
+        m, used = with_offsets, offsets
     residual = float(
         np.sqrt(np.mean(np.sum((_apply(m, support.source) - support.target) ** 2, -1)))
     )
@@ -217,7 +243,87 @@ def _ransac(pair: _Pair, params: SkeletonCalibrationParams) -> PairFit | None:
         support.target,
         support.set_of_point,
         support.joint_of_point,
+        used,
     )
+
+
+JOINT_OFFSET_ITERATIONS = 8
+
+
+def fit_with_joint_offsets(
+    source_m: FloatArray,
+    target_m: FloatArray,
+    group_of_point: IntArray,
+    block_of_point: IntArray,
+    iterations: int = JOINT_OFFSET_ITERATIONS,
+) -> tuple[FloatArray, FloatArray]:
+    """The rigid pose (4 x 4) of ``source_m`` in ``target_m``'s frame, with one constant
+    offset per group of points (a joint under one labelling) shrunk towards zero, and the
+    (N, 3) offset of each point (see the module docstring).
+
+    Alternates: offsets from the residuals of the current pose (each group's mean residual,
+    less the groups' common mean, which is the translation's; times its shrinkage
+    ``s2 / (s2 + v_g)`` with ``v_g`` the mean's sampling variance and ``s2`` the offsets'
+    variance beyond it), then the pose by Kabsch on the targets less their offsets. Points
+    (N, 3); ``group_of_point`` and ``block_of_point`` (N,) small non-negative integers.
+    """
+    m = kabsch(source_m, target_m)
+    offsets = np.zeros_like(target_m)
+    for _ in range(iterations):
+        residual = target_m - _apply(m, source_m)
+        per_group = _shrunk_group_offsets(residual, group_of_point, block_of_point)
+        offsets = per_group[group_of_point]
+        m = kabsch(source_m, target_m - offsets)
+    return m, offsets
+
+
+def _shrunk_group_offsets(residual_m: FloatArray, group: IntArray, block: IntArray) -> FloatArray:
+    """(G, 3) each group's shrunk offset (0 for a group whose mean's variance is unknown:
+    fewer than 3 blocks)."""
+    groups = int(group.max()) + 1 if len(group) else 0
+    count = np.bincount(group, minlength=groups).astype(np.float64)
+    mean = _group_sums(residual_m, group, groups) / np.maximum(count, 1.0)[:, None]
+    variance = _mean_variance(residual_m, group, block, groups)
+    known = np.isfinite(variance)
+    if not known.any():
+        return np.zeros((groups, 3))
+    centred = mean - mean[known].mean(axis=0)
+    spread2 = max(0.0, float(np.mean(np.sum(centred[known] ** 2, 1) / 3 - variance[known])))
+    shrink = np.where(known, spread2 / np.maximum(spread2 + np.nan_to_num(variance), 1e-30), 0.0)
+    out: FloatArray = shrink[:, None] * np.where(known[:, None], centred, 0.0)
+    return out
+
+
+def _group_sums(values: FloatArray, group: IntArray, groups: int) -> FloatArray:
+    """(G, 3) sums of (N, 3) ``values`` per group."""
+    return np.stack([np.bincount(group, values[:, k], groups) for k in range(3)], axis=1)
+
+
+def _mean_variance(
+    residual_m: FloatArray, group: IntArray, block: IntArray, groups: int
+) -> FloatArray:
+    """(G,) the sampling variance (per axis, m^2) of each group's mean residual, from its
+    block means (blocks of consecutive sets: noise correlated in time); NaN with fewer than
+    3 blocks."""
+    _, cell = np.unique(np.stack([group, block], 1), axis=0, return_inverse=True)
+    cell = cell.ravel()
+    cells = int(cell.max()) + 1
+    cell_count = np.bincount(cell, minlength=cells).astype(np.float64)
+    cell_group = np.zeros(cells, dtype=np.intp)
+    cell_group[cell] = group
+    cell_mean = _group_sums(residual_m, cell, cells) / cell_count[:, None]
+    count = np.bincount(group, minlength=groups).astype(np.float64)
+    blocks = np.bincount(cell_group, minlength=groups).astype(np.float64)
+    mean = (
+        _group_sums(cell_mean * cell_count[:, None], cell_group, groups)
+        / np.maximum(count, 1.0)[:, None]
+    )
+    # Weighted by points: var(mean) = sum w_b^2 (m_b - m)^2 / (sum w_b)^2, corrected for the
+    # degrees of freedom.
+    dev2 = np.sum((cell_mean - mean[cell_group]) ** 2, axis=1) / 3 * cell_count**2
+    spread = np.bincount(cell_group, dev2, groups) / np.maximum(count, 1.0) ** 2
+    correction = blocks / np.maximum(blocks - 1, 1.0)
+    return np.where(blocks >= 3, spread * correction, np.nan)
 
 
 MIDLINE = np.array([0, 1, 2, 3], dtype=np.intp)  # HipCenter, Spine, ShoulderCenter, Head
@@ -233,6 +339,7 @@ class _Support:
     target: FloatArray  # (N, 3)
     set_of_point: IntArray  # (N,)
     joint_of_point: IntArray  # (N,) target joint index
+    mirrored_of_point: IntArray  # (N,) 1 where the set fits with the source's sides swapped
 
 
 def _support(m: FloatArray, pair: _Pair, params: SkeletonCalibrationParams) -> _Support:
@@ -259,7 +366,7 @@ def _support(m: FloatArray, pair: _Pair, params: SkeletonCalibrationParams) -> _
     if not len(keep):
         empty = np.empty((0, 3))
         none = np.empty(0, dtype=np.intp)
-        return _Support(none, empty, empty, none, none)
+        return _Support(none, empty, empty, none, none, none)
     mask = np.where(mirrored[keep, None], masks[1][keep], masks[0][keep])
     source_k = np.where(mirrored[keep, None, None], sources[1][keep], sources[0][keep])
     rows, cols = np.nonzero(mask)
@@ -269,6 +376,7 @@ def _support(m: FloatArray, pair: _Pair, params: SkeletonCalibrationParams) -> _
         target[keep][rows, cols],
         u[keep][rows].astype(np.intp),
         cols.astype(np.intp),
+        mirrored[keep][rows].astype(np.intp),
     )
 
 
@@ -321,7 +429,8 @@ def bootstrap_fits(fit: PairFit, weights: FloatArray) -> FloatArray:
         if np.count_nonzero(wp) < 3:
             out[b] = fit.target_from_source
             continue
-        out[b] = _weighted_kabsch(fit.source_m, fit.target_m, wp)
+        target = fit.target_m if fit.offset_of_point is None else fit.target_m - fit.offset_of_point
+        out[b] = _weighted_kabsch(fit.source_m, target, wp)
     return out
 
 

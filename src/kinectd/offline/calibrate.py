@@ -22,6 +22,7 @@ takes, the sensor, the condition that failed and what would fix it.
 from __future__ import annotations
 
 import dataclasses
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +37,14 @@ from kinectd.calibration.skeleton import (
     calibrate_rig,
     compare,
 )
-from kinectd.calibration.timing import Track, common_timeline
+from kinectd.calibration.timing import (
+    HARDWARE_SYNC,
+    SYNC_METADATA_KEY,
+    TimeAlignment,
+    Track,
+    common_timeline,
+    frame_locked_offsets_ns,
+)
 from kinectd.config import Config, Matrix4, SensorConfig, SensorDriver
 from kinectd.config_dump import dump_config
 from kinectd.geometry.camera import Intrinsics, invert_rigid
@@ -45,10 +53,11 @@ from kinectd.geometry.registration import DepthRegistration
 from kinectd.offline.fuse import matched_sets, sensor_names
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import FrameMessage, frame_from_envelope
-from kinectd.recording.mcap_file import read_recording
+from kinectd.recording.mcap_file import read_metadata, read_recording
 from kinectd.vision.charuco import BoardSpec, board_corners_m, board_pose, detect_board
 
 FloatArray = npt.NDArray[np.float64]
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -58,6 +67,15 @@ class CalibrateRequest:
     max_residual_mm: float = 100.0
     fps: float = 30.0
     params: SkeletonCalibrationParams = dataclasses.field(default_factory=SkeletonCalibrationParams)
+    # None: each take's own (:func:`take_alignment`, from its metadata ``sync``).
+    alignment: TimeAlignment | None = None
+
+
+def take_alignment(recording: Path) -> TimeAlignment:
+    """Frame-locked for a take whose metadata says its sensors were hardware-synced, else
+    the stamps."""
+    synced = read_metadata(recording).get(SYNC_METADATA_KEY) == HARDWARE_SYNC
+    return TimeAlignment.FRAME_LOCKED if synced else TimeAlignment.STAMPS
 
 
 @dataclass(frozen=True)
@@ -106,13 +124,14 @@ class CalibrateResult:
 
 
 def timeline_arrays(
-    recording: Path, sensors: list[str]
+    recording: Path, sensors: list[str], alignment: TimeAlignment = TimeAlignment.STAMPS
 ) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
     """(T, C, J, 3) joints and (T, C, J) states, every sensor resampled at the first
     recorded sensor's frame times (:mod:`kinectd.calibration.timing`): frame sets pair frames
     up to half a period apart, which a walking person turns into a rotation error of about a
-    degree. A sensor with no frames in this take is untracked throughout (pooled takes need
-    not all hold every sensor); none of them with frames is an error."""
+    degree. Frame-locked: each sensor is first moved onto the reference's frame grid (its
+    latency difference). A sensor with no frames in this take is untracked throughout
+    (pooled takes need not all hold every sensor); none of them with frames is an error."""
     frames: dict[str, list[FrameMessage]] = {s: [] for s in sensors}
     for rec in read_recording(recording, topics=["frame."]):
         try:
@@ -135,7 +154,34 @@ def timeline_arrays(
         )
         for s in sensors
     ]
-    return common_timeline(tracks, reference=present[0])
+    offsets = None
+    if alignment is TimeAlignment.FRAME_LOCKED:
+        coarse = clock_offsets_ns(read_metadata(recording), sensors, present[0])
+        offsets = frame_locked_offsets_ns(tracks, reference=present[0], offsets_ns=coarse)
+        log.info(
+            "%s: frames locked to %s's: %s",
+            recording,
+            sensors[present[0]],
+            ", ".join(f"{s} {o / 1e6:+.1f} ms" for s, o in zip(sensors, offsets, strict=True)),
+        )
+    return common_timeline(tracks, reference=present[0], offsets_ns=offsets)
+
+
+def clock_offsets_ns(metadata: dict[str, str], sensors: list[str], reference: int) -> list[int]:
+    """Each sensor's clock offset to ``sensors[reference]`` from an import's metadata
+    (``clock_offset_ms.<name>``, estimated from the body's motion); 0 where unknown. Imported
+    files carry each device's own clock, further apart than the half period frame locking
+    can tell."""
+
+    def offset_ms(name: str) -> float:
+        try:
+            value = float(metadata.get(f"clock_offset_ms.{name}", "0"))
+        except ValueError:
+            return 0.0  # "unknown"
+        return value if np.isfinite(value) else 0.0
+
+    ref_ms = offset_ms(sensors[reference])
+    return [round((offset_ms(s) - ref_ms) * 1e6) for s in sensors]
 
 
 @dataclass(frozen=True)
@@ -212,7 +258,11 @@ def run_calibrate(request: CalibrateRequest, cfg: Config | None) -> CalibrateRes
     and write ``request.out`` (CalibrationError, naming the takes: not written). Which
     sensors and which config: :func:`rig_for`."""
     plan = rig_for(recorded_sensors(request.recordings), cfg)
-    parts = [timeline_arrays(recording, plan.names) for recording in request.recordings]
+    alignments = [request.alignment or take_alignment(r) for r in request.recordings]
+    parts = [
+        timeline_arrays(recording, plan.names, alignment)
+        for recording, alignment in zip(request.recordings, alignments, strict=True)
+    ]
     joints = np.concatenate([j for j, _ in parts])
     states = np.concatenate([s for _, s in parts])
     take_of_set = np.concatenate(

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from kinectd import __version__
+from kinectd.calibration.timing import FREE_RUNNING, HARDWARE_SYNC, SYNC_METADATA_KEY
 from kinectd.config import Config
 from kinectd.fusion.types import SensorCalibration
 from kinectd.progress import Progress, Ticker
@@ -196,6 +197,8 @@ def run_simulate(
         "sensors": ",".join(names),
         "actor_offset_m": f"{request.actor_offset_m[0]:.6f},{request.actor_offset_m[1]:.6f}",
         "rig_profile": profile.value,
+        # calibrate skeleton locks hardware-synced sensors' frames to one grid.
+        SYNC_METADATA_KEY: HARDWARE_SYNC if params.clocks.hardware_sync else FREE_RUNNING,
     }
     paths = split_paths(request.out, names) if request.split_sensors else None
     with contextlib.ExitStack() as files:
