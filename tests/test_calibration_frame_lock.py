@@ -25,7 +25,7 @@ from kinectd.offline.calibrate import clock_offsets_ns
 from kinectd.recording.mcap_file import read_metadata
 
 sys.path.insert(0, str(Path(__file__).parent))
-from import_examples import sensor_from_world  # noqa: E402
+from import_examples import sensor_from_world
 
 DATA = Path(__file__).parent / "data"
 PERIOD_NS = 1e9 / 30
@@ -136,8 +136,10 @@ def test_an_imported_hardware_synced_pair_is_calibrated_frame_locked(tmp_path: P
         errors[sync] = _pose_error(out)
     locked_deg, locked_m = errors["auto"]
     stamps_deg, stamps_m = errors["stamps"]
-    assert locked_deg < 0.05 and locked_m < 0.002, errors
-    assert stamps_deg > 5 * locked_deg and stamps_m > 5 * locked_m, errors
+    assert locked_deg < 0.05, errors
+    assert locked_m < 0.002, errors
+    assert stamps_deg > 5 * locked_deg, errors
+    assert stamps_m > 5 * locked_m, errors
 
 
 def test_hardware_sync_is_for_the_formats_whose_files_are_one_sensor_each(

@@ -21,7 +21,7 @@ from kinectd.calibration.skeleton import (
 from kinectd.geometry.camera import invert_rigid
 
 sys.path.insert(0, str(Path(__file__).parent))
-import calibration_takes  # noqa: E402
+import calibration_takes
 
 PLAIN = SkeletonCalibrationParams(min_offset_share=float("inf"))
 
@@ -45,7 +45,8 @@ def test_constant_per_joint_errors_no_longer_tilt_the_pose(motion: str) -> None:
         joints, states, want = _pair_take(motion, seed, bias_m=0.01)
         fit = fit_pair(joints, states, 1, 0, SkeletonCalibrationParams())
         before = fit_pair(joints, states, 1, 0, PLAIN)
-        assert fit is not None and before is not None
+        assert fit is not None
+        assert before is not None
         assert fit.offset_of_point is not None  # 1 cm offsets against 2 mm of noise
         with_offsets.append(float(rotation_deg(fit.target_from_source, want)))
         plain.append(float(rotation_deg(before.target_from_source, want)))
@@ -58,7 +59,8 @@ def test_noise_without_constant_errors_keeps_the_plain_fit() -> None:
     joints, states, want = _pair_take("walk", 3, bias_m=0.0)
     fit = fit_pair(joints, states, 1, 0, SkeletonCalibrationParams())
     plain = fit_pair(joints, states, 1, 0, PLAIN)
-    assert fit is not None and plain is not None
+    assert fit is not None
+    assert plain is not None
     assert fit.offset_of_point is None
     np.testing.assert_array_equal(fit.target_from_source, plain.target_from_source)
     assert rotation_deg(fit.target_from_source, want) < 0.05
