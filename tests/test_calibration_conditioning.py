@@ -231,3 +231,55 @@ def test_a_chained_sensor_above_the_bounds_is_warned_with_its_chain() -> None:
         "k2: uncertainty 2.4 deg / 13 cm > 2.0 deg / 10 cm in the world frame, chained "
         "through k0 -> k1 -> k2: record longer or pool takes"
     ]
+
+
+def test_a_pooled_take_of_a_moved_rig_is_left_out_and_named(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    same = [make_take("walk", 2.0, 3, noise_m=0.01, seed=7)]
+    same.append(make_take("squat", 2.0, 3, noise_m=0.01, seed=7))
+    moved = make_take("walk", 1.5, 3, noise_m=0.01, seed=8)  # another rig, the same names
+    takes = [*same, moved]
+    recs = [write(t, tmp_path / f"t{k}.mcap", k * 10**10) for k, t in enumerate(takes)]
+    out = tmp_path / "pooled.toml"
+    # The two takes of one rig (120 frame sets) are the largest consensus; the moved take
+    # fits none of it and is named.
+    assert main(["calibrate", "skeleton", *map(str, recs), "--out", str(out)]) == 0
+    got = {s.name: s.calibration().world_from_sensor for s in load_config(out).sensors}
+    for angle, dist in _relative_errors(same[0], got):
+        assert angle < 1.0
+        assert dist < 0.03
+    for name in ("k1", "k2"):
+        assert re.search(
+            rf"{name} \(against k\d\): left out {re.escape(str(recs[2]))}: \d+ of its 45 "
+            r"frame sets fit the pose the other takes agree on",
+            caplog.text,
+        ), caplog.text
+    assert str(recs[0]) + ":" not in caplog.text
+
+
+def test_a_pooled_take_off_its_timeline_does_not_count_against_the_inlier_share() -> None:
+    good = [make_take(m, 40 / 30, 3, noise_m=0.01, seed=7) for m in ("walk", "squat")]
+    # A long take of the same rig whose views are 2 and 4 s apart in time: no pose fits it.
+    off = make_take("walk", 200 / 30, 3, noise_m=0.01, seed=7)
+    off_joints = off.joints.copy()
+    off_joints[:, 1] = np.roll(off.joints[:, 1], 60, axis=0)
+    off_joints[:, 2] = np.roll(off.joints[:, 2], 120, axis=0)
+    joints = np.concatenate([good[0].joints, good[1].joints, off_joints])
+    states = np.concatenate([good[0].states, good[1].states, off.states])
+    takes = np.repeat(np.array([0, 1, 2], dtype=np.intp), [40, 40, 200])
+    names = ["a.mcap", "b.mcap", "off.mcap"]
+    poses = calibrate_rig(
+        joints, states, off.names, off.rig[0], take_of_set=takes, take_names=names
+    )
+    for name in ("k1", "k2"):
+        (left_out,) = poses[name].left_out
+        assert (left_out.name, left_out.candidate_sets) == ("off.mcap", 200)
+        assert left_out.supporting_sets < 0.3 * 200
+    got = {n: p.world_from_sensor for n, p in poses.items()}
+    for angle, dist in _relative_errors(good[0], got):
+        assert angle < 1.0
+        assert dist < 0.03
+    # Counted as one take, the 80 agreeing sets are under 30 % of the 280.
+    with pytest.raises(RigCalibrationError, match="too few consistent frame sets"):
+        calibrate_rig(joints, states, off.names, off.rig[0])

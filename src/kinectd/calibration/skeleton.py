@@ -468,6 +468,27 @@ class PairAssessment:
     bootstrap: FloatArray | None = None  # (B, 4, 4)
     refused: Condition | None = None
     reason: str = ""
+    # Pooled takes whose frame sets mostly disagree with the pose the others agree on.
+    left_out: tuple[LeftOutTake, ...] = ()
+
+
+@dataclass(frozen=True)
+class LeftOutTake:
+    """A pooled take left out of a pair's inlier count: under the pose the other takes agree
+    on, fewer than ``min_inlier_fraction`` of its frame sets fit (the sensors moved between
+    takes, or its views are not on one timeline)."""
+
+    take: int
+    name: str  # the take's file, or "take N"
+    supporting_sets: int
+    candidate_sets: int
+
+    def describe(self) -> str:
+        return (
+            f"left out {self.name}: {self.supporting_sets} of its {self.candidate_sets} frame "
+            "sets fit the pose the other takes agree on (did the sensors move, or are its "
+            "views not on one timeline?)"
+        )
 
 
 def assess_pair(
@@ -479,9 +500,12 @@ def assess_pair(
     params: SkeletonCalibrationParams,
     weights: FloatArray,
     take_of_set: IntArray | None = None,
+    take_names: Sequence[str] | None = None,
 ) -> PairAssessment:
     """Fit ``source`` in ``target``'s frame and test the conditions (module docstring);
-    ``weights`` (B, T) are the shared bootstrap resamples."""
+    ``weights`` (B, T) are the shared bootstrap resamples. Pooled takes (``take_of_set``)
+    that mostly disagree with the pose are left out of the inlier condition's count and
+    named (:class:`LeftOutTake`, by ``take_names`` when given)."""
     pair = _pair(joints, states, source, target)
     s_name, t_name = names[source], names[target]
     by_take = _by_take(pair.usable, take_of_set)
@@ -492,7 +516,10 @@ def assess_pair(
     # message can give the count.
     fit = _ransac(pair, dataclasses.replace(params, min_sets=HYPOTHESIS_SETS))
     supporting = 0 if fit is None else fit.supporting_sets
-    needed = max(params.min_sets, int(np.ceil(params.min_inlier_fraction * len(pair.usable))))
+    left_out = _left_out_takes(fit, pair.usable, take_of_set, take_names, params)
+    base = dataclasses.replace(base, left_out=left_out)
+    candidates = len(pair.usable) - sum(t.candidate_sets for t in left_out)
+    needed = max(params.min_sets, int(np.ceil(params.min_inlier_fraction * candidates)))
     if fit is None or supporting < needed:
         return _refuse(base, Condition.INLIERS, _inliers_reason(base, supporting, needed, params))
     thin = thickness_m(fit.source_m)
@@ -500,7 +527,17 @@ def assess_pair(
     boot = bootstrap_fits(fit, weights)
     rot, trans = spread(boot, fit.target_from_source)
     done = PairAssessment(
-        s_name, t_name, len(pair.usable), by_take, fit, thin, moved, rot, trans, boot
+        s_name,
+        t_name,
+        len(pair.usable),
+        by_take,
+        fit,
+        thin,
+        moved,
+        rot,
+        trans,
+        boot,
+        left_out=left_out,
     )
     noise = max(fit.residual_m, 1e-6)
     if thin < params.min_spread_to_noise * noise or moved < params.min_motion_to_noise * noise:
@@ -508,6 +545,35 @@ def assess_pair(
     if rot > params.max_rotation_spread_deg or trans > params.max_translation_spread_m:
         return _refuse(done, Condition.UNSTABLE, _unstable_reason(done, params))
     return done
+
+
+def _left_out_takes(
+    fit: PairFit | None,
+    usable: IntArray,
+    take_of_set: IntArray | None,
+    take_names: Sequence[str] | None,
+    params: SkeletonCalibrationParams,
+) -> tuple[LeftOutTake, ...]:
+    """The pooled takes fewer than ``min_inlier_fraction`` of whose usable sets support
+    ``fit``, when at least one other take does reach it (else none: nothing to agree with)."""
+    if fit is None or take_of_set is None or len(usable) == 0:
+        return ()
+    takes = int(take_of_set.max()) + 1
+    candidates = np.bincount(take_of_set[usable], minlength=takes)
+    supporting = np.bincount(take_of_set[np.unique(fit.set_of_point)], minlength=takes)
+    agrees = supporting >= params.min_inlier_fraction * candidates
+    if not (agrees & (candidates > 0)).any():
+        return ()
+    return tuple(
+        LeftOutTake(
+            k,
+            take_names[k] if take_names is not None else f"take {k + 1}",
+            int(supporting[k]),
+            int(candidates[k]),
+        )
+        for k in range(takes)
+        if candidates[k] > 0 and not agrees[k]
+    )
 
 
 def _by_take(usable: IntArray, take_of_set: IntArray | None) -> tuple[int, ...]:
@@ -557,8 +623,12 @@ def _inliers_reason(
         f"{a.source} and {a.target} both track agree on one pose within "
         f"{params.inlier_m * 1000:.0f} mm, at least {needed} are needed: check that the sensors "
         "did not move and track the same person; record longer or pool takes "
-        f"({POOLING_HINT}), or raise --inlier-mm for a noisy tracker"
+        f"({POOLING_HINT}), or raise --inlier-mm for a noisy tracker{_left_out_text(a)}"
     )
+
+
+def _left_out_text(a: PairAssessment) -> str:
+    return "".join(f"; {t.describe()}" for t in a.left_out)
 
 
 def _motion_reason(a: PairAssessment, residual_m: float, params: SkeletonCalibrationParams) -> str:
@@ -583,6 +653,7 @@ def _unstable_reason(a: PairAssessment, params: SkeletonCalibrationParams) -> st
         f"{params.bootstrap} resamples of its {a.fit.supporting_sets if a.fit else 0} frame "
         f"sets moves it by {rot} / {trans} (95th percentile; bounds {rot_bound} / "
         f"{trans_bound}): record longer with more varied motion, or pool takes: {POOLING_HINT}"
+        f"{_left_out_text(a)}"
     )
 
 
@@ -595,6 +666,7 @@ class SensorPose:
     # Bootstrap 95th percentiles of the world pose (0 for the reference).
     rotation_spread_deg: float = 0.0
     translation_spread_m: float = 0.0
+    left_out: tuple[LeftOutTake, ...] = ()  # pooled takes its pair left out
 
 
 class RigCalibrationError(CalibrationError):
@@ -615,13 +687,15 @@ def calibrate_rig(
     reference: int = 0,
     params: SkeletonCalibrationParams = SkeletonCalibrationParams(),
     take_of_set: IntArray | None = None,
+    take_names: Sequence[str] | None = None,
 ) -> dict[str, SensorPose]:
     """Every sensor's pose, chained from ``reference`` (its pose kept).
 
     Args:
         joints: (T, C, J, 3) joints in each sensor's frame; states: (T, C, J).
         take_of_set: (T,) which take each frame set comes from (pooled takes): bootstrap
-            blocks stay within a take and refusals count frames per take.
+            blocks stay within a take, refusals count frames per take and takes that
+            disagree with the others are left out (named by ``take_names``).
     Raises RigCalibrationError naming each sensor that could not be placed and the
     condition its best-conditioned pair failed.
     """
@@ -634,7 +708,15 @@ def calibrate_rig(
     cache: dict[tuple[int, int], PairAssessment] = {}
     while len(poses) < len(names):
         best = _place_one(
-            joints, states, names, poses, world_boot, params, weights, take_of_set, cache
+            joints,
+            states,
+            names,
+            poses,
+            world_boot,
+            params,
+            weights,
+            (take_of_set, take_names),
+            cache,
         )
         if best is None or best.refused is not None or best.fit is None or best.bootstrap is None:
             raise RigCalibrationError(_refusals(names, poses, cache))
@@ -644,7 +726,13 @@ def calibrate_rig(
         rot, trans = spread(boot, world)
         world_boot[best.source] = boot
         poses[best.source] = SensorPose(
-            world, best.target, best.fit.residual_m, best.fit.supporting_sets, rot, trans
+            world,
+            best.target,
+            best.fit.residual_m,
+            best.fit.supporting_sets,
+            rot,
+            trans,
+            best.left_out,
         )
     return {n: poses[n] for n in names}
 
@@ -657,7 +745,7 @@ def _place_one(
     world_boot: dict[str, FloatArray],
     params: SkeletonCalibrationParams,
     weights: FloatArray,
-    take_of_set: IntArray | None,
+    takes: tuple[IntArray | None, Sequence[str] | None],
     cache: dict[tuple[int, int], PairAssessment],
 ) -> PairAssessment | None:
     """The accepted pair (uncalibrated sensor, calibrated one) whose world pose would be the
@@ -671,7 +759,9 @@ def _place_one(
             if known not in poses:
                 continue
             if (s, c) not in cache:
-                cache[s, c] = assess_pair(joints, states, names, s, c, params, weights, take_of_set)
+                cache[s, c] = assess_pair(
+                    joints, states, names, s, c, params, weights, takes[0], takes[1]
+                )
             a = cache[s, c]
             key = _rank(a, _world_rotation_spread(a, poses, world_boot))
             if best is None or key > best[0]:

@@ -276,6 +276,7 @@ def run_calibrate(request: CalibrateRequest, cfg: Config | None) -> CalibrateRes
             plan.world_from_reference,
             params=request.params,
             take_of_set=take_of_set,
+            take_names=[str(r) for r in request.recordings],
         )
     except CalibrationError as exc:
         raise CalibrationError(f"{_takes_label(request.recordings)}:\n{exc}") from exc
@@ -292,7 +293,12 @@ def run_calibrate(request: CalibrateRequest, cfg: Config | None) -> CalibrateRes
     )
     text = dump_config(dataclasses.replace(plan.cfg, sensors=sensors))
     request.out.write_text(annotate_poses(text, poses, request.params))
-    return CalibrateResult(poses, len(joints), plan.notes)
+    left_out = tuple(
+        f"{name} (against {pose.fitted_against}): {take.describe()}"
+        for name, pose in poses.items()
+        for take in pose.left_out
+    )
+    return CalibrateResult(poses, len(joints), plan.notes + left_out)
 
 
 def annotate_poses(
