@@ -16,8 +16,12 @@ estimates one constant offset per joint (and per labelling: a mirrored view's jo
 other slots), shrunk towards zero by how well the data tell it from the noise (an empirical
 Bayes estimate: the offsets' spread over the joints against each mean's sampling variance,
 the latter from block means since tracker noise is correlated in time). With no such bias
-the shrinkage removes the offsets and the fit is the plain one; on the simulated Azure
-profile it takes the median rotation error from 0.52 to 0.31 deg (docs/calibration.md).
+the shrinkage removes the offsets and the fit is the plain one. They are used only when they
+explain ``min_offset_share`` of the plain fit's squared residual: a Kinect v1's errors vary
+with the view and the pose, and offsets fitted to them cost the rotation its lever. On
+simulated Azure-profile rigs (``bench/calibration.py --profiles``) they take the median
+rotation error from 0.67 to 0.42 deg and the position error from 2.8 to 1.9 cm; the Kinect
+v1 profile never reaches the share (docs/calibration.md).
 
 A pair's fit is accepted when the problem is well conditioned (:func:`assess_pair`), tested
 in this order, the first failure being the reason given:

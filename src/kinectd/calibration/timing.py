@@ -13,9 +13,10 @@ Host stamps carry each sensor's own USB latency (15-30 ms in the simulator; a fe
 real sensors), so two sensors' stamps for one instant differ by their latencies' difference.
 Nothing in one sensor's stamps tells its latency, but hardware-synced sensors expose at the
 same instants: :func:`frame_locked_offsets_ns` finds, for each, the shift (within half a frame
-period) that puts its frames on the reference's frame grid (:class:`TimeAlignment`). On the
-simulated Azure-profile rigs it takes the calibration's median rotation error from 0.62 to
-0.53 deg and the translation error from 2.6 to 1.8 cm (docs/calibration.md).
+period) that puts its frames on the reference's frame grid (:class:`TimeAlignment`). On
+simulated Azure-profile rigs (``bench/calibration.py --profiles``) it takes the median
+position error from 3.2 to 2.8 cm and the rotation error from 0.74 to 0.67 deg
+(docs/calibration.md).
 
 Pure numpy. Shapes: T frames of a track, N resampled times, J joints, C sensors.
 """
