@@ -17,8 +17,8 @@ other slots), shrunk towards zero by how well the data tell it from the noise (a
 Bayes estimate: the offsets' spread over the joints against each mean's sampling variance,
 the latter from block means since tracker noise is correlated in time). With no such bias
 the shrinkage removes the offsets and the fit is the plain one. They are used only when they
-explain ``min_offset_share`` of the plain fit's squared residual: a Kinect v1's errors vary
-with the view and the pose, and offsets fitted to them cost the rotation its lever. On
+explain half the plain fit's squared residual (``min_offset_share``): a Kinect v1's errors
+vary with the view and the pose, and offsets fitted to them cost the rotation its lever. On
 simulated Azure-profile rigs (``bench/calibration.py --profiles``) they take the median
 rotation error from 0.67 to 0.42 deg and the position error from 2.8 to 1.9 cm; the Kinect
 v1 profile never reaches the share (docs/calibration.md).
@@ -99,8 +99,11 @@ class SkeletonCalibrationParams:
     # The per-joint offsets are fitted when they explain at least this share of the plain
     # fit's squared residual: the sensors' disagreement is then mostly a constant per joint
     # (module docstring); a smaller share is mostly noise that varies with the view and the
-    # pose, which the offsets would follow instead, costing the rotation its lever.
-    min_offset_share: float = 0.25
+    # pose, which the offsets would follow instead, costing the rotation its lever. Shares
+    # seen: simulated Kinect v1 0-0.25 (27 pairs), real Kinect v1 (NW-UCLA, pooled) 0.07-0.37,
+    # where the offsets made the loop closure worse (3.4 -> 5.8 deg); simulated Azure
+    # 0.57-0.90 (87 pairs).
+    min_offset_share: float = 0.5
     bootstrap: int = 100  # resamples
     block_sets: int = 10  # consecutive frame sets resampled together
     max_rotation_spread_deg: float = 2.0  # 95th percentile over the resamples
