@@ -41,7 +41,7 @@ from __future__ import annotations
 from collections.abc import Callable, Hashable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -55,6 +55,8 @@ BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.intp]
 
 TrackId = Hashable
+TrackIdT = TypeVar("TrackIdT", bound=Hashable)
+"""A track id type: the mapping's key type, kept through ``assign_tracks``."""
 GateDistance = Literal["torso_centroid", "mpjpe"]
 PairMetric = Callable[[FloatArray, FloatArray], Any]
 """A per-person metric hook: ``fn(pred, truth)``, both (T, J, 3), returning anything."""
@@ -201,8 +203,8 @@ def _check_truth(truth: npt.ArrayLike) -> FloatArray:
 
 
 def _check_tracks(
-    tracks: Mapping[TrackId, npt.ArrayLike], num_frames: int, num_joints: int
-) -> tuple[tuple[TrackId, ...], FloatArray]:
+    tracks: Mapping[TrackIdT, npt.ArrayLike], num_frames: int, num_joints: int
+) -> tuple[tuple[TrackIdT, ...], FloatArray]:
     """The K ids and the tracks stacked as (K, T, J, 3)."""
     if not isinstance(tracks, Mapping):
         raise ValueError(
@@ -286,12 +288,12 @@ def _distances(truth: FloatArray, tracks: FloatArray, joints: IntArray | None) -
 
 def pair_distances_m(
     truth: npt.ArrayLike,
-    tracks: Mapping[TrackId, npt.ArrayLike],
+    tracks: Mapping[TrackIdT, npt.ArrayLike],
     *,
     distance: GateDistance = "torso_centroid",
     topology: Topology = KINECT_V1,
     torso_joints: Sequence[str] = TORSO_JOINTS,
-) -> tuple[tuple[TrackId, ...], FloatArray]:
+) -> tuple[tuple[TrackIdT, ...], FloatArray]:
     """The gating distance between every actor and every track in every frame.
 
     Args:
@@ -408,7 +410,7 @@ def _clear_mot(
 
 def clear_mot(
     truth: npt.ArrayLike,
-    tracks: Mapping[TrackId, npt.ArrayLike],
+    tracks: Mapping[TrackIdT, npt.ArrayLike],
     *,
     gate_m: float = GATE_M,
     distance: GateDistance = "torso_centroid",
@@ -469,13 +471,13 @@ def _assign(dist: FloatArray, gate_m: float) -> tuple[IntArray, IntArray]:
 
 def assign_tracks(
     truth: npt.ArrayLike,
-    tracks: Mapping[TrackId, npt.ArrayLike],
+    tracks: Mapping[TrackIdT, npt.ArrayLike],
     *,
     gate_m: float = GATE_M,
     distance: GateDistance = "torso_centroid",
     topology: Topology = KINECT_V1,
     torso_joints: Sequence[str] = TORSO_JOINTS,
-) -> tuple[TrackId | None, ...]:
+) -> tuple[TrackIdT | None, ...]:
     """The one track that best covers each true actor over the whole take.
 
     One-to-one (Hungarian): maximises the total number of frames in which an actor's track
@@ -502,8 +504,8 @@ def assign_tracks(
 
 def assigned_track_array(
     truth: npt.ArrayLike,
-    tracks: Mapping[TrackId, npt.ArrayLike],
-    assignment: Sequence[TrackId | None],
+    tracks: Mapping[TrackIdT, npt.ArrayLike],
+    assignment: Sequence[TrackIdT | None],
 ) -> FloatArray:
     """Each actor's assigned track stacked like the truth, for per-actor metric code.
 
@@ -582,7 +584,7 @@ def _check_extra(extra_metrics: Mapping[str, PairMetric] | None) -> Mapping[str,
 
 def evaluate_multiperson(
     truth: npt.ArrayLike,
-    tracks: Mapping[TrackId, npt.ArrayLike],
+    tracks: Mapping[TrackIdT, npt.ArrayLike],
     *,
     gate_m: float = GATE_M,
     distance: GateDistance = "torso_centroid",
