@@ -19,8 +19,9 @@ and their distance (``distance``) is finite and at most ``gate_m``:
   a flailing arm, a left/right swap or a track with missing limbs still sits on the right
   person, and gating on MPJPE would turn such pose errors into misses and false positives,
   counting them twice (once here, once in the per-person MPJPE). It also keeps the gate's
-  meaning, 0.5 m, independent of the pose: two people standing side by side have torsos
-  about 0.5 m or more apart.
+  meaning independent of the pose: 0.5 m is about a body width, well above a tracker's
+  torso error (centimetres) and lag, and about the distance between the torso centres of
+  two people standing shoulder to shoulder.
 - ``"mpjpe"``: the mean distance over the joints finite in both (the frame's MPJPE); stricter,
   for when a track must also get the pose roughly right to count.
 
@@ -30,10 +31,11 @@ Two things are computed:
   are kept while still within the gate, the remaining truths and tracks are matched by the
   Hungarian method (most matches first, then the smallest total distance); misses (FN),
   false positives (FP), ID switches, fragmentations, MOTA and MOTP.
-- ``assign_tracks`` / ``per_person``: one track per actor for the whole take (one-to-one,
-  Hungarian on the number of frames within the gate), and per actor the assigned track's
-  coverage, MPJPE (``metrics.mpjpe_m``) and any other metric through a hook.
-  ``evaluate_multiperson`` does both.
+- ``assign_tracks``: one track per actor for the whole take (one-to-one, Hungarian on the
+  number of frames within the gate); ``evaluate_multiperson`` does both and adds, per actor,
+  the assigned track's coverage, MPJPE (``metrics.mpjpe_m``) and any other metric through
+  a hook (``PersonResult``). ``assigned_track_array`` stacks the assigned tracks like the
+  truth, (P, T, J, 3), for code that computes a method's metrics one actor at a time.
 """
 
 from __future__ import annotations
@@ -125,8 +127,8 @@ class ClearMot:
     gate_m: float
     distance: GateDistance
     track_ids: tuple[TrackId, ...]
-    matched_track: IntArray = field(repr=False)
-    match_distance_m: FloatArray = field(repr=False)
+    matched_track: IntArray = field(repr=False, compare=False)
+    match_distance_m: FloatArray = field(repr=False, compare=False)
     id_switches_per_actor: tuple[int, ...]
     fragmentations_per_actor: tuple[int, ...]
     misses_per_actor: tuple[int, ...]
@@ -162,7 +164,7 @@ class PersonResult:
 
 @dataclass(frozen=True)
 class MultiPersonResult:
-    """``clear_mot`` and ``per_person`` over one take, with the assignment between them.
+    """``clear_mot``, the track assignment and the per-actor results over one take.
 
     Attributes:
         clear_mot: the CLEAR-MOT counts (top-level ``id_switches``, ``mota`` of a report).
@@ -262,27 +264,32 @@ def _present(a: FloatArray) -> BoolArray:
     return out
 
 
+def _pair_distance(truth: FloatArray, track: FloatArray, centroid: bool) -> FloatArray:
+    """(T,) distance between one (T, J', 3) truth and one track; NaN where not comparable."""
+    both: BoolArray = np.asarray(np.isfinite(truth).all(axis=-1) & np.isfinite(track).all(axis=-1))
+    count = both.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if centroid:
+            # Centroids over the joints finite on both sides, so a missing joint on one side
+            # drops out of the other's centroid too.
+            diff = np.where(both[..., None], truth - track, 0.0).sum(axis=-2)
+            out: FloatArray = np.where(count > 0, np.linalg.norm(diff, axis=-1) / count, np.nan)
+        else:
+            err = np.linalg.norm(np.where(both[..., None], truth - track, 0.0), axis=-1)
+            out = np.where(count > 0, err.sum(axis=-1) / count, np.nan)
+    return out
+
+
 def _distances(truth: FloatArray, tracks: FloatArray, joints: IntArray | None) -> FloatArray:
     """(P, K, T) distance of every (actor, track) pair per frame; NaN where not comparable."""
     t = truth if joints is None else truth[:, :, joints]  # (P, T, J', 3)
     p = tracks if joints is None else tracks[:, :, joints]  # (K, T, J', 3)
-    tt = t[:, None]  # (P, 1, T, J', 3)
-    pp = p[None]  # (1, K, T, J', 3)
-    both: BoolArray = np.asarray(
-        np.isfinite(tt).all(axis=-1) & np.isfinite(pp).all(axis=-1)
-    )  # (P, K, T, J')
-    count = both.sum(axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        if joints is None:
-            err = np.linalg.norm(np.where(both[..., None], tt - pp, 0.0), axis=-1)
-            out: FloatArray = np.where(count > 0, err.sum(axis=-1) / count, np.nan)
-        else:
-            # Centroids over the joints finite on both sides, so a missing joint on one side
-            # drops out of the other's centroid too.
-            sum_t = np.where(both[..., None], tt, 0.0).sum(axis=-2)
-            sum_p = np.where(both[..., None], pp, 0.0).sum(axis=-2)
-            gap = np.linalg.norm(sum_t - sum_p, axis=-1) / count
-            out = np.where(count > 0, gap, np.nan)
+    out: FloatArray = np.full((t.shape[0], p.shape[0], t.shape[1]), np.nan)
+    # Pair by pair rather than broadcast: (P, K, T, J, 3) temporaries would take hundreds of
+    # megabytes for a ten-minute take with a few people and a dozen tracks.
+    for i in range(t.shape[0]):
+        for k in range(p.shape[0]):
+            out[i, k] = _pair_distance(t[i], p[k], centroid=joints is not None)
     return out
 
 
