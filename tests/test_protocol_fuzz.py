@@ -36,12 +36,16 @@ from kinectd.protocol.messages import (
     FrameSetEvaluation,
     FusedFrame,
     Message,
+    PersonEvent,
+    PersonsMessage,
     SkeletonMessage,
+    TrackedBody,
     TruthMessage,
     encode_calibration,
     encode_evaluation,
     encode_frame,
     encode_message,
+    encode_persons,
     encode_skeleton,
     encode_truth,
     message_from_envelope,
@@ -123,6 +127,23 @@ VALID: dict[str, list[bytes]] = {
     "eval": encode_evaluation(
         FrameSetEvaluation(5, {"unified": 0.01, "sensor:k0": 0.2}, (0.3,) * 4)
     ),
+    # Protocol 1.4: two further bodies, a person's skeleton, a persons event.
+    "frame_with_bodies": encode_frame(
+        dataclasses.replace(
+            _frame(with_images=False),
+            body_id=3,
+            other_bodies=tuple(
+                TrackedBody(
+                    i,
+                    np.full((FRAME_J, 3), 0.5 * i, dtype=np.float32),
+                    np.full(FRAME_J, TrackingState.INFERRED, dtype=np.uint8),
+                )
+                for i in (4, 9)
+            ),
+        )
+    ),
+    "person_skeleton": encode_skeleton(dataclasses.replace(_skeleton_message(), person_id=2)),
+    "persons": encode_persons(PersonsMessage(PersonEvent.ENTERED, 2, 99, 10, (1, 2))),
     "status": encode(
         "status.capture.k0",
         {"kind": "status", "component": "capture.k0", "fps": 29.9, "frames": 12, "last_error": ""},

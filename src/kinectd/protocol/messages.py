@@ -17,8 +17,9 @@ Shapes: J joints, C sensors, H x W pixels.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from enum import Enum
 from typing import Any
 
 import numpy as np
@@ -191,6 +192,17 @@ def _expect_topic(env: Envelope, prefix: str) -> str:
 
 
 @dataclass(frozen=True)
+class TrackedBody:
+    """One body a sensor's tracker reported in a capture (protocol 1.4): the tracker's id for
+    it (stable while it tracks that person), (J, 3) float32 joints in the sensor frame (NaN
+    unknown) and (J,) uint8 TrackingState."""
+
+    body_id: int
+    joints_m: npt.NDArray[np.float32]
+    states: npt.NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
 class FrameMessage:
     """One capture of one sensor (topic ``frame.<sensor>``).
 
@@ -205,6 +217,9 @@ class FrameMessage:
     (:class:`kinectd.fusion.types.FrameFeatures`); a compact frame carries it instead of
     the images, which then travel on ``depth.<sensor>`` / ``rgb.<sensor>``.
     ``stages`` (protocol 1.3 on; None from older writers): the capture's stage stamps.
+    ``body_id`` (protocol 1.4 on; 0 from older writers) is the tracker's id for the body in
+    ``joints_m``, the one a one-person reader fuses; ``other_bodies`` the further bodies it
+    tracked in the same capture (:meth:`bodies` gives all of them, that one first).
     """
 
     sensor: str
@@ -224,10 +239,18 @@ class FrameMessage:
     skeleton_source: str = SKELETON_DRIVER
     features: FrameFeatures | None = None
     stages: CaptureStages | None = None
+    body_id: int = 0
+    other_bodies: tuple[TrackedBody, ...] = ()
 
     @property
     def topic(self) -> str:
         return frame_topic(self.sensor)
+
+    def bodies(self) -> tuple[TrackedBody, ...]:
+        """Every body of the capture, the primary (``joints_m``) first; none when the frame
+        has no skeleton (``skeleton_valid`` false)."""
+        primary = (TrackedBody(self.body_id, self.joints_m, self.states),)
+        return (primary if self.skeleton_valid else ()) + self.other_bodies
 
     def without_images(self) -> FrameMessage:
         """The same capture with only the skeleton (what an offline fusion result keeps)."""
@@ -277,7 +300,32 @@ def encode_frame(msg: FrameMessage) -> list[bytes]:
     if msg.features is not None:
         header.update(_features_fields(msg.features))
         arrays.update(_features_arrays(msg.features))
+    header["body_id"] = msg.body_id
+    if msg.other_bodies:
+        header["other_body_ids"] = [b.body_id for b in msg.other_bodies]
+        arrays["other_joints_m"] = np.stack(
+            [np.asarray(b.joints_m, dtype=np.float32) for b in msg.other_bodies]
+        )
+        arrays["other_states"] = np.stack(
+            [np.asarray(b.states, dtype=np.uint8) for b in msg.other_bodies]
+        )
     return encode(frame_topic(msg.sensor), header, arrays)
+
+
+def _other_bodies(env: Envelope, joint_count: int, body_id: int) -> tuple[TrackedBody, ...]:
+    """The further bodies of a 1.4 frame (none from older writers)."""
+    ids = _get(env, "other_body_ids", list, optional=True)
+    if ids is None:
+        return ()
+    if not all(isinstance(i, int) and not isinstance(i, bool) for i in ids):
+        raise ProtocolError(f"{env.topic}: header 'other_body_ids' must be a list of integers")
+    if len(set(ids)) != len(ids) or body_id in ids:
+        raise ProtocolError(
+            f"{env.topic}: body ids {[body_id, *ids]} repeat: one id per body of a capture"
+        )
+    joints = _array(env, "other_joints_m", (len(ids), joint_count, 3), "<f4")
+    states = _array(env, "other_states", (len(ids), joint_count), "|u1")
+    return tuple(TrackedBody(i, joints[k], states[k]) for k, i in enumerate(ids))
 
 
 def _features_fields(features: FrameFeatures) -> dict[str, Any]:
@@ -345,6 +393,7 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
     depth = _optional_array(env, "depth_mm", (depth_k.height_px, depth_k.width_px), "<u2")
     rgb = _optional_array(env, "rgb", (rgb_k.height_px, rgb_k.width_px, 3), "|u1")
     player = _optional_array(env, "player_index", (depth_k.height_px, depth_k.width_px), "|u1")
+    body_id = _get(env, "body_id", int, optional=True) or 0
     return FrameMessage(
         sensor=sensor,
         seq=_get(env, "seq", int),
@@ -364,6 +413,8 @@ def frame_from_envelope(env: Envelope) -> FrameMessage:
         skeleton_source=_get(env, "skeleton_source", str, optional=True) or SKELETON_DRIVER,
         features=_features(env, joints.shape[0]),
         stages=_capture_stages(env),
+        body_id=body_id,
+        other_bodies=_other_bodies(env, joints.shape[0], body_id),
     )
 
 
@@ -522,6 +573,9 @@ class SkeletonMessage:
     fused: tuple[FusedFrame, ...]
     skeleton: UnifiedSkeleton
     stages: SkeletonStages | None = None
+    # Protocol 1.4: the person this skeleton is of, stable while they stay (one message per
+    # person per frame set); None from a one-person worker and older writers.
+    person_id: int | None = None
 
 
 def encode_skeleton(msg: SkeletonMessage) -> list[bytes]:
@@ -546,6 +600,7 @@ def encode_skeleton(msg: SkeletonMessage) -> list[bytes]:
         "terms": {"phi": s.terms.phi, "psi": s.terms.psi, "omega": s.terms.omega, "f": s.terms.f},
         "normal_sources": dict(s.normal_sources),
         **_skeleton_stages_fields(msg.stages),
+        **({} if msg.person_id is None else {"person_id": msg.person_id}),
     }
     arrays: dict[str, npt.NDArray[Any]] = {
         "positions_m": np.asarray(s.positions_m, dtype=np.float32),
@@ -631,7 +686,15 @@ def skeleton_from_envelope(env: Envelope) -> SkeletonMessage:
         fused=fused,
         skeleton=_skeleton(env),
         stages=_skeleton_stages(env, len(fused)),
+        person_id=_person_id(env),
     )
+
+
+def _person_id(env: Envelope) -> int | None:
+    value: int | None = _get(env, "person_id", int, optional=True)
+    if value is not None and value < 0:
+        raise ProtocolError(f"{env.topic}: header 'person_id' = {value}, expected an integer >= 0")
+    return value
 
 
 # ---------------------------------------------------------------- stage stamps (protocol 1.3)
@@ -804,6 +867,69 @@ def evaluation_from_envelope(env: Envelope) -> FrameSetEvaluation:
         raise ProtocolError(f"{env.topic}: bbox_error / ideal_bone_lengths_m not numbers") from exc
 
 
+# ---------------------------------------------------------------- persons (protocol 1.4)
+
+PERSONS_TOPIC = "persons"
+
+
+class PersonEvent(Enum):
+    """What happened to a person (topic ``persons``)."""
+
+    ENTERED = "entered"  # confirmed: skeleton.unified messages with this person_id follow
+    LEFT = "left"  # unseen for too long: no more messages with this person_id
+
+
+@dataclass(frozen=True)
+class PersonsMessage:
+    """A person entered or left (topic ``persons``, protocol 1.4): ``timestamp_us`` on the
+    skeletons' clock, ``host_ts_ns`` the fusion host's monotonic clock when it was decided,
+    ``persons`` the ids present after it."""
+
+    event: PersonEvent
+    person_id: int
+    timestamp_us: int
+    host_ts_ns: int
+    persons: tuple[int, ...]
+
+
+def encode_persons(msg: PersonsMessage) -> list[bytes]:
+    header = {
+        "kind": "persons",
+        "event": msg.event.value,
+        "person_id": msg.person_id,
+        "timestamp_us": msg.timestamp_us,
+        "host_ts_ns": msg.host_ts_ns,
+        "persons": list(msg.persons),
+    }
+    return encode(PERSONS_TOPIC, header)
+
+
+def persons_from_envelope(env: Envelope) -> PersonsMessage:
+    if env.topic != PERSONS_TOPIC:
+        raise ProtocolError(f"topic {env.topic!r}: expected {PERSONS_TOPIC}")
+    name = _get(env, "event", str)
+    try:
+        event = PersonEvent(name)
+    except ValueError:
+        allowed = ", ".join(e.value for e in PersonEvent)
+        raise ProtocolError(
+            f"{env.topic}: header 'event' = {short_repr(name)}, expected one of {allowed}"
+        ) from None
+    persons = _get(env, "persons", list)
+    if not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in persons):
+        raise ProtocolError(f"{env.topic}: header 'persons' must be a list of integers >= 0")
+    person_id = _person_id(env)
+    if person_id is None:
+        raise ProtocolError(f"{env.topic}: header lacks 'person_id'")
+    return PersonsMessage(
+        event=event,
+        person_id=person_id,
+        timestamp_us=_get(env, "timestamp_us", int),
+        host_ts_ns=_get(env, "host_ts_ns", int),
+        persons=tuple(persons),
+    )
+
+
 Message = (
     FrameMessage
     | CalibrationMessage
@@ -812,38 +938,50 @@ Message = (
     | FrameSetEvaluation
     | DepthMessage
     | RgbMessage
+    | PersonsMessage
 )
 
 
 def message_from_envelope(env: Envelope) -> Message:
     """Decode any known topic; ProtocolError for an unknown one."""
-    if env.topic.startswith(FRAME_PREFIX):
-        return frame_from_envelope(env)
-    if env.topic.startswith(CALIBRATION_PREFIX):
-        return calibration_from_envelope(env)
-    if env.topic.startswith(TRUTH_PREFIX):
-        return truth_from_envelope(env)
-    if env.topic.startswith(SKELETON_PREFIX):
-        return skeleton_from_envelope(env)
-    if env.topic == EVAL_TOPIC:
-        return evaluation_from_envelope(env)
+    for prefix, decoder in _PREFIX_DECODERS:
+        if env.topic.startswith(prefix):
+            return decoder(env)
     if is_image_topic(env.topic):
         return image_from_envelope(env)
+    exact = _TOPIC_DECODERS.get(env.topic)
+    if exact is not None:
+        return exact(env)
     raise ProtocolError(
-        f"topic {env.topic!r}: unknown "
-        f"(expected frame., calibration., truth., skeleton., depth., rgb. or {EVAL_TOPIC})"
+        f"topic {env.topic!r}: unknown (expected frame., calibration., truth., skeleton., "
+        f"depth., rgb., {PERSONS_TOPIC} or {EVAL_TOPIC})"
     )
 
 
+_PREFIX_DECODERS: tuple[tuple[str, Callable[[Envelope], Message]], ...] = (
+    (FRAME_PREFIX, frame_from_envelope),
+    (CALIBRATION_PREFIX, calibration_from_envelope),
+    (TRUTH_PREFIX, truth_from_envelope),
+    (SKELETON_PREFIX, skeleton_from_envelope),
+)
+_TOPIC_DECODERS: dict[str, Callable[[Envelope], Message]] = {
+    EVAL_TOPIC: evaluation_from_envelope,
+    PERSONS_TOPIC: persons_from_envelope,
+}
+
+
 def encode_message(msg: Message) -> list[bytes]:
-    if isinstance(msg, FrameMessage):
-        return encode_frame(msg)
-    if isinstance(msg, CalibrationMessage):
-        return encode_calibration(msg)
-    if isinstance(msg, TruthMessage):
-        return encode_truth(msg)
-    if isinstance(msg, SkeletonMessage):
-        return encode_skeleton(msg)
     if isinstance(msg, DepthMessage | RgbMessage):
         return encode_image(msg)
-    return encode_evaluation(msg)
+    encoder: Callable[[Any], list[bytes]] = _ENCODERS[type(msg)]
+    return encoder(msg)
+
+
+_ENCODERS: dict[type, Callable[[Any], list[bytes]]] = {
+    FrameMessage: encode_frame,
+    CalibrationMessage: encode_calibration,
+    TruthMessage: encode_truth,
+    SkeletonMessage: encode_skeleton,
+    FrameSetEvaluation: encode_evaluation,
+    PersonsMessage: encode_persons,
+}
