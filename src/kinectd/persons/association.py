@@ -48,6 +48,7 @@ _FORBIDDEN_COST = 1.0e6
 
 UNUSABLE = -1
 """Marks a body with too few tracked torso joints to be placed (``Association.person``)."""
+_FREE = -2  # a usable body no track took, until the new persons are formed
 
 
 class LimbTerm(Enum):
@@ -407,6 +408,7 @@ def associate(
             person[hit] = second.person[hit]
             mirrored[hit] = second.mirrored[hit]
             torso[hit] = second.torso_m[hit]
+        person[first.usable & (person < 0)] = _FREE
         person[~first.usable] = UNUSABLE
         persons.append(person)
         flags.append(mirrored)
@@ -431,7 +433,7 @@ def _group_new(
     Hungarian step) against the new persons so far, whose reference is their first body."""
     seeds: list[FloatArray] = []
     for s, bodies in enumerate(sensors):
-        free = np.flatnonzero(persons[s] == -1)
+        free = np.flatnonzero(persons[s] == _FREE)
         if free.size == 0:
             continue
         joints, tracked = bodies.joints_m[free], bodies.tracked[free]
