@@ -57,7 +57,7 @@ def pose(position_xz: npt.ArrayLike, heading_xz: npt.ArrayLike, scale: float = 1
     base = np.array([floor[0], 0.0, floor[1]])
     out: FloatArray = base + local[:, :1] * left + local[:, 1:2] * np.array([0.0, 1.0, 0.0])
     out = out + local[:, 2:3] * forward
-    return out
+    return np.asarray(out, dtype=np.float64)
 
 
 def ring(count: int, radius_m: float = 3.5, phase: float = 0.0) -> FloatArray:
