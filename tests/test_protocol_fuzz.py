@@ -144,6 +144,9 @@ VALID: dict[str, list[bytes]] = {
     ),
     "person_skeleton": encode_skeleton(dataclasses.replace(_skeleton_message(), person_id=2)),
     "persons": encode_persons(PersonsMessage(PersonEvent.ENTERED, 2, 99, 10, (1, 2))),
+    "truth_of_two": encode_truth(
+        TruthMessage("k0", 7, 1_234, np.zeros((J, 3)), np.ones((1, J, 3)), {3: 0, 4: 1})
+    ),
     "status": encode(
         "status.capture.k0",
         {"kind": "status", "component": "capture.k0", "fps": 29.9, "frames": 12, "last_error": ""},

@@ -137,3 +137,17 @@ def test_persons_events_round_trip_and_bad_ones_name_the_key() -> None:
     bad["event"] = "entered"
     with pytest.raises(ProtocolError, match="'persons' must be a list of integers >= 0"):
         message_from_envelope(decode(encode(PERSONS_TOPIC, {**bad, "persons": [-2]})))
+
+
+def test_truth_of_several_actors_round_trips_and_one_actor_stays_as_it_was() -> None:
+    from kinectd.protocol.messages import TruthMessage, truth_from_envelope
+
+    one = TruthMessage("k0", 1, 2, np.zeros((20, 3)))
+    parts = encode_message(one)
+    assert "other_actors_world_m" not in str(_header(parts)["buffers"])
+    assert truth_from_envelope(decode(parts)).actors_world_m().shape == (1, 20, 3)
+    others = np.stack([np.ones((20, 3)), np.full((20, 3), np.nan)])
+    many = TruthMessage("k0", 1, 2, np.zeros((20, 3)), others, {7: 0, 8: 2, 9: -1})
+    back = truth_from_envelope(decode(encode_message(many)))
+    assert back.body_actor == {7: 0, 8: 2, 9: -1}
+    np.testing.assert_array_equal(back.actors_world_m()[1:], others)

@@ -516,19 +516,51 @@ def calibration_from_envelope(env: Envelope) -> CalibrationMessage:
 class TruthMessage:
     """The true pose at one sensor capture (topic ``truth.<sensor>``; simulator only).
 
-    ``seq`` is the capture's ``FrameMessage.seq``; ``joints_world_m`` (J, 3) float64.
+    ``seq`` is the capture's ``FrameMessage.seq``; ``joints_world_m`` (J, 3) float64: actor
+    0's. Protocol 1.4, several actors: ``other_actors_world_m`` (A - 1, J, 3) the others', in
+    actor order (NaN for an actor not in the scene at that instant), and ``body_actor`` maps
+    each body id the capture reported to the actor it is of (-1: a body of nobody, a tracker
+    confusion that merged two).
     """
 
     sensor: str
     seq: int
     exposure_ns: int
     joints_world_m: FloatArray
+    other_actors_world_m: FloatArray | None = None
+    body_actor: dict[int, int] | None = None
+
+    def actors_world_m(self) -> FloatArray:
+        """(A, J, 3) every actor's true joints, actor 0 first."""
+        first = self.joints_world_m[None]
+        if self.other_actors_world_m is None:
+            return first
+        out: FloatArray = np.concatenate([first, self.other_actors_world_m])
+        return out
 
 
 def encode_truth(msg: TruthMessage) -> list[bytes]:
-    header = {"kind": "truth", "sensor": msg.sensor, "seq": msg.seq, "exposure_ns": msg.exposure_ns}
+    header: dict[str, Any] = {
+        "kind": "truth",
+        "sensor": msg.sensor,
+        "seq": msg.seq,
+        "exposure_ns": msg.exposure_ns,
+    }
     arrays = {"joints_world_m": np.asarray(msg.joints_world_m, dtype=np.float64)}
+    if msg.other_actors_world_m is not None:
+        arrays["other_actors_world_m"] = np.asarray(msg.other_actors_world_m, dtype=np.float64)
+    if msg.body_actor is not None:
+        header["body_actor"] = [[int(b), int(a)] for b, a in msg.body_actor.items()]
     return encode(truth_topic(msg.sensor), header, arrays)
+
+
+def _body_actor(env: Envelope) -> dict[int, int] | None:
+    pairs = _get(env, "body_actor", list, optional=True)
+    if pairs is None:
+        return None
+    if not all(isinstance(p, list) and len(p) == 2 and all(_is_int(x) for x in p) for p in pairs):
+        raise ProtocolError(f"{env.topic}: 'body_actor' must be [body_id, actor] pairs")
+    return {int(b): int(a) for b, a in pairs}
 
 
 def truth_from_envelope(env: Envelope) -> TruthMessage:
@@ -537,7 +569,11 @@ def truth_from_envelope(env: Envelope) -> TruthMessage:
         sensor=sensor,
         seq=_get(env, "seq", int),
         exposure_ns=_get(env, "exposure_ns", int),
-        joints_world_m=_array(env, "joints_world_m", (None, 3), "<f8"),
+        joints_world_m=(joints := _array(env, "joints_world_m", (None, 3), "<f8")),
+        other_actors_world_m=_optional_array(
+            env, "other_actors_world_m", (None, joints.shape[0], 3), "<f8"
+        ),
+        body_actor=_body_actor(env),
     )
 
 
