@@ -442,6 +442,13 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         "worker fused (a kinectd record of the session: its skeleton.unified messages), "
         "and compare the skeletons with the live ones",
     )
+    fuse.add_argument(
+        "--persons",
+        choices=["one", "many"],
+        default=None,
+        help="one: the primary body of each sensor, one skeleton; many: every body, one "
+        "skeleton per person with its person_id (default: the config's [fusion] persons)",
+    )
     _add_config(fuse)
 
     ev = sub.add_parser("evaluate", help="metrics of a fused recording against ground truth")
@@ -569,7 +576,7 @@ def _simulate(args: argparse.Namespace) -> int:
 def _fuse(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from kinectd.fusion.params import FusionMode
+    from kinectd.fusion.params import FusionMode, PersonsMode
     from kinectd.offline.fuse import FuseRequest, SetSource, run_fuse
     from kinectd.profile import load_actor_profile, resolve_profile_path
     from kinectd.progress import terminal_progress
@@ -578,6 +585,8 @@ def _fuse(args: argparse.Namespace) -> int:
 
     cfg = _config(args.config)
     params = cfg.fusion if args.mode is None else replace(cfg.fusion, mode=FusionMode(args.mode))
+    if args.persons is not None:
+        params = replace(params, persons=PersonsMode(args.persons))
     try:
         detector = build_face_detector(params.facing)
     except TrackerUnavailableError as exc:

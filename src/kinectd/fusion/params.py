@@ -54,6 +54,13 @@ class OutputFilter(Enum):
     ONE_EURO = "one_euro"
 
 
+class PersonsMode(Enum):
+    """How many performers the fusion follows (``[fusion] persons``)."""
+
+    ONE = "one"  # each sensor's primary body, one unified skeleton without a person id
+    MANY = "many"  # every body, assigned to persons (kinectd.persons): one skeleton each
+
+
 @dataclass(frozen=True)
 class Weights:
     """f = alpha * Phi + beta * Psi + gamma * Omega (paper, Eq. 1)."""
@@ -268,6 +275,7 @@ class FusionParams:
     solve: SolveParams = field(default_factory=SolveParams)
     filter: OutputFilter = OutputFilter.NONE
     one_euro: OneEuroParams = field(default_factory=OneEuroParams)
+    persons: PersonsMode = PersonsMode.ONE
 
 
 def needs_depth_images(params: FusionParams) -> bool:

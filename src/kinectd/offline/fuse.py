@@ -30,6 +30,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from enum import Enum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -45,7 +46,7 @@ from kinectd.evaluation.peers import (
     oracle_facing,
 )
 from kinectd.fusion.fuser import Fuser
-from kinectd.fusion.params import FusionMode, FusionParams
+from kinectd.fusion.params import FusionMode, FusionParams, PersonsMode
 from kinectd.fusion.rig_checks import (
     disagreement_warning,
     median_disagreement_m,
@@ -99,6 +100,9 @@ from kinectd.recording.session import read_session_file, sensor_files
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.sync.matcher import FrameSet, FrameSetMatcher, MatcherParams
+
+if TYPE_CHECKING:
+    from kinectd.offline.fuse_persons import PersonsJob
 
 log = logging.getLogger(__name__)
 
@@ -516,6 +520,19 @@ def _with_extrinsics(matched: MatchedSet, extrinsics: Mapping[str, FloatArray]) 
     return MatchedSet(frames, matched.truths)
 
 
+def _job(
+    request: FuseRequest,
+    sensors: Sequence[str],
+    writer: RecordingWriter,
+    detector: FaceDetector | None,
+) -> _Job | PersonsJob:
+    if request.params.persons is PersonsMode.MANY:
+        from kinectd.offline.fuse_persons import PersonsJob  # noqa: PLC0415 (imports this one)
+
+        return PersonsJob(request, sensors, writer, detector)
+    return _Job(request, sensors, writer, detector)
+
+
 def run_fuse(
     request: FuseRequest, detector: FaceDetector | None, progress: Progress | None = None
 ) -> FuseResult:
@@ -539,6 +556,7 @@ def run_fuse(
         "generator": f"kinectd {__version__} fuse",
         **source,
         "mode": request.params.mode.value,
+        "persons": request.params.persons.value,
         "sensors": ",".join(sensors),
         **{f"source.{k}": v for k, v in read_metadata(request.recording).items()},
     }
@@ -548,7 +566,7 @@ def run_fuse(
             f"{request.recording}: sensors {', '.join(missing)} have no extrinsics in the config"
         )
     with RecordingWriter(request.out, metadata=metadata) as writer:
-        job = _Job(request, sensors, writer, detector)
+        job = _job(request, sensors, writer, detector)
         ticker = Ticker(progress, None, "frame sets")
         live_stats = LiveSetStats() if request.sets is SetSource.LIVE else None
         sets = (
