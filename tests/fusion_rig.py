@@ -18,6 +18,7 @@ from kinectd.config import Config
 from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.params import FacingDetector, FusionParams
 from kinectd.offline.simulate import SimulateRequest, run_simulate
+from kinectd.persons.fusion import PersonsFusion
 from kinectd.protocol.codec import decode
 from kinectd.protocol.messages import FrameMessage, SkeletonMessage, frame_from_envelope
 from kinectd.recording.mcap_file import read_recording
@@ -137,19 +138,24 @@ def set_time_ns(k: int) -> int:
     return START_NS + k * SET_SPACING_NS
 
 
-def make_rig(transport: Transport, tmp_path: Path, publishers: int = 1) -> Rig:
-    """The worker subscribed to ``publishers`` endpoints (frames0, frames1, ...)."""
+def make_rig(
+    transport: Transport, tmp_path: Path, publishers: int = 1, *, persons: bool = False
+) -> Rig:
+    """The worker subscribed to ``publishers`` endpoints (frames0, frames1, ...); with
+    ``persons``, fusing every body per person (``[fusion] persons = "many"``)."""
     clock = ManualClock(start_ns=START_NS)
     endpoints = [f"ipc://{tmp_path}/frames{i}" for i in range(publishers)]
     pubs = [transport.xpublisher(e, hwm=DEFAULT_HWM) for e in endpoints]
     inbox = transport.subscriber(endpoints, topics=["frame."])
     outbox = transport.xpublisher(f"ipc://{tmp_path}/skeletons", hwm=1000)
+    params = geometric_params()
     service = FusionService(
-        Fuser(geometric_params()),
+        Fuser(params),
         FusionServiceParams(matcher=rig_matcher()),
         inbox,
         outbox,
         clock,
+        persons=PersonsFusion(lambda: Fuser(params)) if persons else None,
     )
     skeletons = Subscriber(f"ipc://{tmp_path}/skeletons", transport=transport)
     rig = Rig(service, clock, pubs, skeletons)

@@ -23,6 +23,8 @@ from kinectd import __version__
 
 if TYPE_CHECKING:
     from kinectd.config import Config
+    from kinectd.fusion.fuser import Fuser
+    from kinectd.persons.fusion import PersonsFusion
     from kinectd.protocol.messages import SkeletonMessage
     from kinectd.transport import Publisher, Transport
     from kinectd.viewer.rerun_log import Sink
@@ -585,13 +587,30 @@ def _record_bus(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fusers(cfg: Config, config_path: Path | None) -> tuple[Fuser, PersonsFusion | None]:
+    """The worker's fuser and, with ``[fusion] persons = "many"``, the persons fusion (one
+    fuser per person, made alike); TrackerUnavailableError without the face detector."""
+    from kinectd.fusion.fuser import Fuser
+    from kinectd.fusion.params import PersonsMode
+    from kinectd.persons.fusion import PersonsFusion
+    from kinectd.profile import load_actor_profile, resolve_profile_path
+    from kinectd.services.face_detectors import build_face_detector
+
+    profile_path = resolve_profile_path(cfg.fusion.bone_lengths.profile, config_path)
+    profile = load_actor_profile(profile_path) if profile_path is not None else None
+    detector = build_face_detector(cfg.fusion.facing)
+
+    def make() -> Fuser:
+        return Fuser(cfg.fusion, face_detector=detector, actor_profile_m=profile)
+
+    persons = PersonsFusion(make) if cfg.fusion.persons is PersonsMode.MANY else None
+    return make(), persons
+
+
 @_exits_on_bind_error(lambda args: "fusion")
 def _fusion(args: argparse.Namespace) -> int:
     from kinectd.clock import SystemClock
     from kinectd.config import capture_endpoint
-    from kinectd.fusion.fuser import Fuser
-    from kinectd.profile import load_actor_profile, resolve_profile_path
-    from kinectd.services.face_detectors import build_face_detector
     from kinectd.services.fusion import (
         INBOX_HWM,
         FusionService,
@@ -611,14 +630,11 @@ def _fusion(args: argparse.Namespace) -> int:
     cfg = _config(args.config)
     svc = cfg.service
     names = [s.name for s in cfg.sensors]
-    profile_path = resolve_profile_path(cfg.fusion.bone_lengths.profile, args.config)
-    profile = load_actor_profile(profile_path) if profile_path is not None else None
     try:
-        detector = build_face_detector(cfg.fusion.facing)
+        fuser, persons = _fusers(cfg, args.config)
     except TrackerUnavailableError as exc:
         log.error("fusion: %s", exc)
         return 1
-    fuser = Fuser(cfg.fusion, face_detector=detector, actor_profile_m=profile)
     params = FusionServiceParams(
         matcher=matcher_params(names, svc.frame_rate_hz, svc.sync_tolerance_ms, svc.sync_wait_ms),
         sync_clock=svc.sync_clock,
@@ -659,6 +675,7 @@ def _fusion(args: argparse.Namespace) -> int:
             control=control,
             recording=recorder,
             notifier=notifier,
+            persons=persons,
         )
         service.run(should_stop=stop.is_set)
     finally:

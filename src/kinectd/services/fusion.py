@@ -33,6 +33,8 @@ from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.params import FusionParams, Weights, needs_depth_images
 from kinectd.fusion.rig_checks import pose_warnings
 from kinectd.fusion.types import SkeletonFlag, UnifiedSkeleton
+from kinectd.persons.fusion import PersonsFusion, capture_from_frame
+from kinectd.persons.tracks import EventKind
 from kinectd.protocol.codec import ProtocolError, decode, encode
 from kinectd.protocol.images import DEPTH_PREFIX, image_from_envelope
 from kinectd.protocol.joining import FrameJoiner
@@ -41,8 +43,11 @@ from kinectd.protocol.messages import (
     TOPOLOGY_KINECT_V1,
     FrameMessage,
     FusedFrame,
+    PersonEvent,
+    PersonsMessage,
     SkeletonMessage,
     SkeletonStages,
+    encode_persons,
     encode_skeleton,
     frame_from_envelope,
 )
@@ -164,8 +169,12 @@ class FusionService:
         control: Replier | None = None,
         recording: RecordingControl | None = None,
         notifier: Notifier | None = None,
+        persons: PersonsFusion | None = None,
     ) -> None:
+        # ``persons`` (``[fusion] persons = "many"``): the sets go to it, one skeleton per
+        # person; ``fuser`` then only carries the parameters the control socket changes.
         self.fuser = fuser
+        self.persons = persons
         self.params = params
         self._inbox, self._outbox, self._control = inbox, outbox, control
         self._clock = clock
@@ -375,6 +384,9 @@ class FusionService:
         ]
         started_ns = self._clock.monotonic_ns()
         self._health.frame_set(started_ns, frame_set.complete)
+        if self.persons is not None:
+            self._fuse_persons(self.persons, frame_set, frames, started_ns)
+            return
         try:
             skeleton = self.fuser.step(sensor_frames)
         except (ValueError, FloatingPointError) as exc:
@@ -398,6 +410,59 @@ class FusionService:
         self.sets_fused += 1
         self._count_skeleton(skeleton)
         self._health.skeleton(now_ns, latency_ns, skeleton)
+        self._stages.add(now_ns, stages)
+
+    def _fuse_persons(
+        self,
+        persons_fusion: PersonsFusion,
+        frame_set: FrameSet[FrameMessage],
+        frames: list[FrameMessage],
+        started_ns: int,
+    ) -> None:
+        """Several performers: one skeleton.unified per person seen, then the set's persons
+        events (kinectd.persons.fusion)."""
+        captures = [
+            capture_from_frame(f, frame_set.timestamps_ns[f.sensor] - f.host_ts_ns) for f in frames
+        ]
+        newest_ns = max(frame_set.timestamps_ns.values())
+        try:
+            step = persons_fusion.step(captures, newest_ns)
+        except (ValueError, FloatingPointError) as exc:
+            reason = f"fusion failed: {exc}"[:80]
+            if self.bad_messages[reason] == 0:
+                log.error("a frame set could not be fused: %s", exc)
+            self.bad_messages[reason] += 1
+            return
+        now_ns = self._clock.monotonic_ns()
+        self._fuse_cost.add(now_ns - started_ns)
+        latency_ns = max(self._sync_now_ns(now_ns) - newest_ns, 0)
+        stages = self._skeleton_stages(frames, started_ns, now_ns)
+        by_sensor = {f.sensor: f for f in frames}
+        for person in step.skeletons:
+            fused = tuple(
+                FusedFrame(f.sensor, f.seq, f.host_ts_ns, f.frame_index, f.device_ts_us)
+                for f in (by_sensor[s] for s in person.sensors)
+            )
+            message = SkeletonMessage(
+                "unified",
+                self._seq,
+                now_ns,
+                latency_ns,
+                fused,
+                person.skeleton,
+                stages,
+                person_id=person.person_id,
+            )
+            self._outbox.send(encode_skeleton(message))
+            self._count_skeleton(person.skeleton)
+            self._health.skeleton(now_ns, latency_ns, person.skeleton, person.person_id)
+        timestamp_us = newest_ns // 1000
+        for event in step.events:
+            kind = PersonEvent.ENTERED if event.kind is EventKind.ENTERED else PersonEvent.LEFT
+            persons = PersonsMessage(kind, event.person_id, timestamp_us, now_ns, step.present)
+            self._outbox.send(encode_persons(persons))
+        self._seq += 1
+        self.sets_fused += 1
         self._stages.add(now_ns, stages)
 
     def _skeleton_stages(

@@ -186,7 +186,8 @@ class HealthMonitor:
         self._outputs: deque[_Output] = deque()
         self._last_skeleton_ns: int | None = None
         self._stalls: deque[tuple[int, int]] = deque()  # (step ended at, held up by ns)
-        self._previous: tuple[int, FloatArray] | None = None  # (timestamp_us, positions)
+        # (timestamp_us, positions) of the previous output, per person (None: one person).
+        self._previous: dict[int | None, tuple[int, FloatArray]] = {}
         self._min_step_s = frame_period_ns / 2e9
 
     # ------------------------------------------------------------------ events
@@ -202,8 +203,16 @@ class HealthMonitor:
         self._sets.append((now_ns, complete))
         self._prune(now_ns)
 
-    def skeleton(self, now_ns: int, latency_ns: int, skeleton: UnifiedSkeleton) -> None:
-        speed, jump = self._compare(skeleton)
+    def skeleton(
+        self,
+        now_ns: int,
+        latency_ns: int,
+        skeleton: UnifiedSkeleton,
+        person_id: int | None = None,
+    ) -> None:
+        """An output skeleton; with several persons, each one's is compared with that
+        person's previous one (``person_id``)."""
+        speed, jump = self._compare(skeleton, person_id)
         self._outputs.append(_Output(now_ns, latency_ns, speed, jump))
         self._last_skeleton_ns = now_ns
         self._prune(now_ns)
@@ -215,12 +224,15 @@ class HealthMonitor:
             self._stalls.append((now_ns, held_up_ns))
         self._prune(now_ns)
 
-    def _compare(self, skeleton: UnifiedSkeleton) -> tuple[float | None, str | None]:
+    def _compare(
+        self, skeleton: UnifiedSkeleton, person_id: int | None
+    ) -> tuple[float | None, str | None]:
         """The fastest joint since the previous output, and why it is a jump (if it is)."""
         positions = np.asarray(skeleton.positions_m, dtype=np.float64)
         if not np.isfinite(positions).all():
             return None, "non-finite joint positions"
-        previous, self._previous = self._previous, (skeleton.timestamp_us, positions)
+        previous = self._previous.get(person_id)
+        self._previous[person_id] = (skeleton.timestamp_us, positions)
         if previous is None:
             return None, None
         step_s = (skeleton.timestamp_us - previous[0]) / 1e6
