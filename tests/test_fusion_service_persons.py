@@ -91,7 +91,7 @@ def test_two_people_go_out_as_two_persons_with_their_events(
     sides = {pid: np.sign(np.median(xs)) for pid, xs in x_of_person.items()}
     assert sorted(sides.values()) == [-1.0, 1.0]
     assert all(np.sign(x) == sides[pid] for pid, xs in x_of_person.items() for x in xs)
-    received = []
+    received: list[object] = []
     while (parts := events.recv(timeout_s=DEADLINE_S if not received else 0.5)) is not None:
         received.append(message_from_envelope(decode(parts)))
     assert [(m.event, m.person_id) for m in received if isinstance(m, PersonsMessage)] == [
