@@ -7,6 +7,7 @@ skeleton exactly as Python encoded it (float32 values bit for bit) and survive t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -20,7 +21,14 @@ import numpy as np
 import pytest
 
 from kinectd.fusion.types import SkeletonFlag, Terms, UnifiedSkeleton
-from kinectd.protocol.messages import FusedFrame, SkeletonMessage, encode_skeleton
+from kinectd.protocol.messages import (
+    FusedFrame,
+    PersonEvent,
+    PersonsMessage,
+    SkeletonMessage,
+    encode_persons,
+    encode_skeleton,
+)
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.transport import Transport
 
@@ -191,3 +199,47 @@ def test_node_joint_names_match_kinect_v1_topology(node_example: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout) == list(KINECT_V1.joints)
+
+
+def test_node_subscriber_prints_every_persons_skeleton_and_the_persons_events(
+    node_example: Path, tmp_path: Path
+) -> None:
+    rng = np.random.default_rng(8)
+    transport = Transport()
+    out_path, err_path = tmp_path / "stdout.jsonl", tmp_path / "stderr.txt"
+    try:
+        publisher = transport.publisher("tcp://127.0.0.1:*")
+        command = [str(NODE), "subscriber.mjs", "--endpoint", publisher.endpoint]
+        command += ["--count", str(2 * COUNT), "--json"]
+        with out_path.open("w") as out, err_path.open("w") as err:
+            proc = subprocess.Popen(command, cwd=node_example, stdout=out, stderr=err)
+            try:
+                deadline = time.monotonic() + 30.0
+                seq = 0
+                while proc.poll() is None and time.monotonic() < deadline:
+                    # Each set: an entered event for person 2 (repeated: the first ones
+                    # may be lost to the slow joiner), then one skeleton per person.
+                    event = PersonsMessage(PersonEvent.ENTERED, 2, seq, HOST_TS0_NS, (1, 2))
+                    publisher.send(encode_persons(event))
+                    for person in (1, 2):
+                        msg = dataclasses.replace(_message(seq, rng), person_id=person)
+                        publisher.send(encode_skeleton(msg))
+                    seq += 1
+                    time.sleep(0.05)
+                returncode = proc.wait(timeout=5)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
+    finally:
+        transport.close()
+    stdout, stderr = out_path.read_text(), err_path.read_text()
+    assert returncode == 0, stderr
+    lines = [json.loads(line) for line in stdout.splitlines()]
+    skeletons = [line for line in lines if line["topic"] == "skeleton.unified"]
+    events = [line for line in lines if line["topic"] == "persons"]
+    assert len(skeletons) == 2 * COUNT
+    assert {line["person_id"] for line in skeletons} == {1, 2}
+    assert events, stdout
+    assert all(e["event"] == "entered" and e["person_id"] == 2 for e in events)
+    assert all(e["persons"] == [1, 2] and e["host_ts_ns"] == HOST_TS0_NS for e in events)

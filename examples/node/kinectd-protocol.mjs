@@ -344,7 +344,36 @@ export function unifiedSkeleton(message) {
     facesDetected: message.header.faces_detected ?? [],
     headingWorld: message.header.heading_world ?? null, // NaNs when the heading is unknown
     fused: message.header.fused ?? [], // [[sensor, seq, host_ts_ns], ...]
+    // Protocol 1.4, [fusion] persons = "many": whose skeleton (null from a one-person worker).
+    personId: optionalPersonId(message),
     joints,
+  };
+}
+
+function optionalPersonId(message) {
+  if (!Object.hasOwn(message.header, "person_id")) return null;
+  return field(message, "person_id", (x) => isInt(x) && x >= 0, "an integer >= 0");
+}
+
+const PERSON_EVENTS = Object.freeze(["entered", "left"]);
+
+/**
+ * A `persons` message (protocol 1.4): a person entered (its skeletons follow) or left.
+ * Returns {topic, event, personId, timestampUs, hostTsNs, persons}.
+ */
+export function personsEvent(message) {
+  const { topic } = message;
+  if (topic !== "persons") {
+    throw new ProtocolError(`topic '${topic}': expected persons`);
+  }
+  const isIdList = (x) => Array.isArray(x) && x.every((i) => isInt(i) && i >= 0);
+  return {
+    topic,
+    event: field(message, "event", (x) => PERSON_EVENTS.includes(x), "entered or left"),
+    personId: field(message, "person_id", (x) => isInt(x) && x >= 0, "an integer >= 0"),
+    timestampUs: field(message, "timestamp_us", isInt, "an integer"),
+    hostTsNs: field(message, "host_ts_ns", isInt, "an integer"),
+    persons: field(message, "persons", isIdList, "a list of integers >= 0"),
   };
 }
 

@@ -4,15 +4,19 @@
 //   node subscriber.mjs [--endpoint tcp://127.0.0.1:5570] [--count N] [--json]
 //                       [--topic skeleton.unified]
 //
-// Without --json: one compact line per skeleton (seq, latency, facing sensors, head
-// position). With --json: one JSON object per line (keys below, in protocol names). A
-// message that does not decode is reported on stderr and skipped; the subscriber goes on.
-// With --count N it exits 0 after N skeletons; otherwise it runs until Ctrl-C.
+// Without --json: one compact line per skeleton (person, seq, latency, facing sensors,
+// head position). With --json: one JSON object per line (keys below, in protocol names). It
+// also subscribes to the persons events (protocol 1.4, [fusion] persons = "many") and prints
+// each as a line ("person 2 entered; present 1, 2", or a JSON object with topic "persons"):
+// with several persons there is one skeleton per person and frame set, told apart by its
+// person_id. A message that does not decode is reported on stderr and skipped; the
+// subscriber goes on. With --count N it exits 0 after N skeletons; otherwise it runs until
+// Ctrl-C.
 
 import { parseArgs } from "node:util";
 import { Subscriber } from "zeromq";
 
-import { decodeMessage, toJson, unifiedSkeleton } from "./kinectd-protocol.mjs";
+import { decodeMessage, personsEvent, toJson, unifiedSkeleton } from "./kinectd-protocol.mjs";
 
 const USAGE = `usage: node subscriber.mjs [--endpoint ENDPOINT] [--count N] [--json] [--topic TOPIC]
 
@@ -60,6 +64,7 @@ function parseCli(argv) {
 function jsonLine(s) {
   return toJson({
     topic: s.topic,
+    person_id: s.personId,
     seq: s.seq,
     host_ts_ns: s.hostTsNs,
     latency_ns: s.latencyNs,
@@ -85,7 +90,23 @@ function summaryLine(s) {
   const head = s.joints[HEAD].position.map((x) => x.toFixed(3)).join(", ");
   const facing = s.facing.length ? s.facing.join(",") : "-";
   const stale = s.stale ? "  STALE" : "";
-  return `seq ${s.seq}  latency ${latencyMs} ms  facing ${facing}  head (${head}) m${stale}`;
+  const person = s.personId === null ? "" : `person ${s.personId}  `;
+  return `${person}seq ${s.seq}  latency ${latencyMs} ms  facing ${facing}  head (${head}) m${stale}`;
+}
+
+function eventLine(e, json) {
+  if (json) {
+    return toJson({
+      topic: e.topic,
+      event: e.event,
+      person_id: e.personId,
+      timestamp_us: e.timestampUs,
+      host_ts_ns: e.hostTsNs,
+      persons: e.persons,
+    });
+  }
+  const present = e.persons.length ? e.persons.join(", ") : "nobody";
+  return `person ${e.personId} ${e.event}; present ${present}`;
 }
 
 async function main() {
@@ -112,13 +133,25 @@ async function main() {
   let skeletons = 0;
   let bad = 0;
   const wanted = Buffer.from(args.topic, "ascii");
+  const personsTopic = Buffer.from("persons", "ascii");
   try {
     sock.connect(args.endpoint);
     sock.subscribe(args.topic);
-    console.error(`${PROG}: subscribed to ${args.topic} on ${args.endpoint}`);
+    sock.subscribe("persons");
+    console.error(`${PROG}: subscribed to ${args.topic} and persons on ${args.endpoint}`);
     for await (const frames of sock) {
+      if (!Buffer.isBuffer(frames[0])) continue;
+      if (frames[0].equals(personsTopic)) {
+        try {
+          console.log(eventLine(personsEvent(decodeMessage(frames)), args.json));
+        } catch (err) {
+          bad += 1;
+          console.error(`${PROG}: warning: skipped bad message (${bad} so far): ${err.message}`);
+        }
+        continue;
+      }
       // ZeroMQ matches by prefix: "skeleton.unified" also lets "skeleton.unified2" through.
-      if (!Buffer.isBuffer(frames[0]) || !frames[0].equals(wanted)) continue;
+      if (!frames[0].equals(wanted)) continue;
       let skeleton;
       try {
         skeleton = unifiedSkeleton(decodeMessage(frames));
