@@ -74,7 +74,7 @@ def test_a_frames_further_bodies_round_trip_with_their_ids() -> None:
 def test_a_one_body_frame_of_an_older_writer_decodes_as_body_0() -> None:
     parts = encode_frame(_frame())
     header = _header(parts)
-    del header["body_id"]
+    assert "body_id" not in header  # body 0 alone: written as a 1.3 writer did
     header["v"] = [1, 3]
     older = [parts[0], msgpack.packb(header), *parts[2:]]
     back = decode_frame(older)

@@ -43,10 +43,12 @@ from kinectd.validation import ParamError
 # sha256 of every message (topic, log time, parts) of these takes, made by the simulator
 # before rig profiles existed (main at a6dcb5f): the default profile must reproduce them bit
 # for bit. Change them only with a deliberate change of the Kinect v1 model.
+# Protocol 1.4 changed only every header's "v" ([1, 3] -> [1, 4]): with PROTOCOL_MINOR set
+# back to 3 these takes hash to the 1.3 digests c195ef3f... and 2162d463... exactly.
 BEFORE_PROFILES = {
-    ("builtin:punches", 2, 3): "c195ef3fd287db0a2c50a0e27a7b4f8ebd28dcf8fda448e4a4012794fbcff77e",
+    ("builtin:punches", 2, 3): "5aa669a8c89ac0f8ad92a02399661573ae02f9fb05f7406123369e9384e7c7c7",
     ("builtin:walk_circle", 3, 11): (
-        "2162d463914b08755432461326f2d75fd45119c2c9ff857ce4b8ddb6e30aea95"
+        "fc3cd3a4ceb15b173bd2314538744e047e7767dcfe1f0374432c62a7010845d9"
     ),
 }
 

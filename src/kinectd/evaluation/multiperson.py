@@ -50,7 +50,7 @@ import numpy.typing as npt
 from scipy.optimize import linear_sum_assignment
 
 from kinectd.evaluation.metrics import mpjpe_m
-from kinectd.skeleton.topology import KINECT_V1, Topology
+from kinectd.skeleton.topology import KINECT_V1, KINECT_V1_TORSO, Topology
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -65,15 +65,7 @@ PairMetric = Callable[[FloatArray, FloatArray], Any]
 
 GATE_M = 0.5
 """Default matching gate, metres (on the ``distance`` chosen)."""
-TORSO_JOINTS: tuple[str, ...] = (
-    "HipCenter",
-    "Spine",
-    "ShoulderCenter",
-    "ShoulderLeft",
-    "ShoulderRight",
-    "HipLeft",
-    "HipRight",
-)
+TORSO_JOINTS: tuple[str, ...] = KINECT_V1_TORSO
 """Default torso joints (Kinect v1 names) for the ``"torso_centroid"`` distance."""
 
 UNMATCHED = -1

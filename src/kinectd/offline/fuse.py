@@ -418,14 +418,19 @@ class _Job:
             FusedFrame(m.sensor, m.seq, m.host_ts_ns, m.frame_index, m.device_ts_us)
             for m in present
         )
-        for m, truth in zip(present, matched.truths, strict=True):
-            self.writer.write(encode_frame(m.without_images()), stamp_ns)
-            if truth is not None:
-                self.writer.write(encode_truth(truth), stamp_ns)
+        write_set_frames(self.writer, matched, stamp_ns)
         for name, skeleton in results.items():
             msg = SkeletonMessage(name, self.seq, stamp_ns, 0, fused, skeleton)
             self.writer.write(encode_skeleton(msg), stamp_ns)
         self.writer.write(encode_evaluation(evaluation), stamp_ns)
+
+
+def write_set_frames(writer: RecordingWriter, matched: MatchedSet, stamp_ns: int) -> None:
+    """A fused set's frames (without images) and truths, as a fused recording keeps them."""
+    for m, truth in zip(matched.frames, matched.truths, strict=True):
+        writer.write(encode_frame(m.without_images()), stamp_ns)
+        if truth is not None:
+            writer.write(encode_truth(truth), stamp_ns)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,13 @@ import numpy.typing as npt
 from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.rig_checks import pose_warnings
 from kinectd.fusion.types import FaceDetector
-from kinectd.offline.fuse import UNIFIED, FuseRequest, MatchedSet, SharedDetections
+from kinectd.offline.fuse import (
+    UNIFIED,
+    FuseRequest,
+    MatchedSet,
+    SharedDetections,
+    write_set_frames,
+)
 from kinectd.offline.live_sets import LiveComparison
 from kinectd.persons.fusion import PersonsFusion, PersonsStep, capture_from_frame
 from kinectd.persons.tracks import EventKind
@@ -28,10 +34,8 @@ from kinectd.protocol.messages import (
     PersonEvent,
     PersonsMessage,
     SkeletonMessage,
-    encode_frame,
     encode_persons,
     encode_skeleton,
-    encode_truth,
 )
 from kinectd.recording.mcap_file import RecordingWriter
 
@@ -85,10 +89,7 @@ class PersonsJob:
 
     def _write(self, matched: MatchedSet, step: PersonsStep, stamp_ns: int) -> None:
         present = matched.frames
-        for m, truth in zip(present, matched.truths, strict=True):
-            self.writer.write(encode_frame(m.without_images()), stamp_ns)
-            if truth is not None:
-                self.writer.write(encode_truth(truth), stamp_ns)
+        write_set_frames(self.writer, matched, stamp_ns)
         by_sensor = {m.sensor: m for m in present}
         for person in step.skeletons:
             fused = tuple(

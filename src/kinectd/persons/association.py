@@ -20,22 +20,14 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import linear_sum_assignment
 
-from kinectd.skeleton.topology import KINECT_V1, mirror_permutation
+from kinectd.skeleton.topology import KINECT_V1, KINECT_V1_TORSO, mirror_permutation
 from kinectd.validation import ParamError, check_range
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.intp]
 
-TORSO_JOINTS: tuple[str, ...] = (
-    "HipCenter",
-    "Spine",
-    "ShoulderCenter",
-    "ShoulderLeft",
-    "ShoulderRight",
-    "HipLeft",
-    "HipRight",
-)
+TORSO_JOINTS: tuple[str, ...] = KINECT_V1_TORSO
 NUM_JOINTS = KINECT_V1.num_joints
 _TORSO_MASK: BoolArray = np.zeros(NUM_JOINTS, dtype=np.bool_)
 _TORSO_MASK[[KINECT_V1.index(name) for name in TORSO_JOINTS]] = True

@@ -300,7 +300,10 @@ def encode_frame(msg: FrameMessage) -> list[bytes]:
     if msg.features is not None:
         header.update(_features_fields(msg.features))
         arrays.update(_features_arrays(msg.features))
-    header["body_id"] = msg.body_id
+    # Only when there is something to say: a one-body frame of body 0 stays byte for byte
+    # what a 1.3 writer sent (readers take a missing body_id as 0).
+    if msg.body_id or msg.other_bodies:
+        header["body_id"] = msg.body_id
     if msg.other_bodies:
         header["other_body_ids"] = [b.body_id for b in msg.other_bodies]
         arrays["other_joints_m"] = np.stack(

@@ -390,11 +390,7 @@ class FusionService:
         try:
             skeleton = self.fuser.step(sensor_frames)
         except (ValueError, FloatingPointError) as exc:
-            # A set the fusion cannot use is lost, not the worker (logged once per reason).
-            reason = f"fusion failed: {exc}"[:80]
-            if self.bad_messages[reason] == 0:
-                log.error("a frame set could not be fused: %s", exc)
-            self.bad_messages[reason] += 1
+            self._fusion_failed(exc)
             return
         now_ns = self._clock.monotonic_ns()
         self._fuse_cost.add(now_ns - started_ns)
@@ -412,6 +408,13 @@ class FusionService:
         self._health.skeleton(now_ns, latency_ns, skeleton)
         self._stages.add(now_ns, stages)
 
+    def _fusion_failed(self, exc: Exception) -> None:
+        """A set the fusion cannot use is lost, not the worker (logged once per reason)."""
+        reason = f"fusion failed: {exc}"[:80]
+        if self.bad_messages[reason] == 0:
+            log.error("a frame set could not be fused: %s", exc)
+        self.bad_messages[reason] += 1
+
     def _fuse_persons(
         self,
         persons_fusion: PersonsFusion,
@@ -428,10 +431,7 @@ class FusionService:
         try:
             step = persons_fusion.step(captures, newest_ns)
         except (ValueError, FloatingPointError) as exc:
-            reason = f"fusion failed: {exc}"[:80]
-            if self.bad_messages[reason] == 0:
-                log.error("a frame set could not be fused: %s", exc)
-            self.bad_messages[reason] += 1
+            self._fusion_failed(exc)
             return
         now_ns = self._clock.monotonic_ns()
         self._fuse_cost.add(now_ns - started_ns)

@@ -192,6 +192,19 @@ KINECT_V1 = Topology(
 )
 
 
+KINECT_V1_TORSO: tuple[str, ...] = (
+    "HipCenter",
+    "Spine",
+    "ShoulderCenter",
+    "ShoulderLeft",
+    "ShoulderRight",
+    "HipLeft",
+    "HipRight",
+)
+"""The Kinect v1 joints of the torso: steady, and the same in a view mirrored left to right
+as a set (a person's position: motion offsets, person association, multi-person metrics)."""
+
+
 def mirror_permutation(topology: Topology = KINECT_V1) -> npt.NDArray[np.intp]:
     """(J,) the joint index each joint takes under a left/right relabelling.
 

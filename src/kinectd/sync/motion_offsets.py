@@ -29,22 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from kinectd.skeleton.topology import KINECT_V1
+from kinectd.skeleton.topology import KINECT_V1, KINECT_V1_TORSO
 
 FloatArray = npt.NDArray[np.float64]
 
-_TORSO = tuple(
-    KINECT_V1.joints.index(j)
-    for j in (
-        "HipCenter",
-        "Spine",
-        "ShoulderCenter",
-        "ShoulderLeft",
-        "ShoulderRight",
-        "HipLeft",
-        "HipRight",
-    )
-)
+_TORSO = tuple(KINECT_V1.joints.index(j) for j in KINECT_V1_TORSO)
 _ENDS = tuple(
     KINECT_V1.joints.index(j) for j in ("HandLeft", "HandRight", "FootLeft", "FootRight", "Head")
 )
