@@ -361,7 +361,11 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sim = sub.add_parser("simulate", help="simulate a multi-Kinect session into a recording")
     sim.add_argument(
-        "--motion", required=True, help="builtin:walk_circle|turn_in_place|punches or a .bvh file"
+        "--motion",
+        required=True,
+        action="append",
+        help="builtin:walk_circle|turn_in_place|punches or a .bvh file; once per actor "
+        "(several: several actors in the scene)",
     )
     sim.add_argument("--out", type=Path, required=True, help="recording to write (.mcap)")
     sim.add_argument(
@@ -385,11 +389,21 @@ def _add_offline(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
     )
     sim.add_argument(
         "--actor-offset-m",
+        nargs="+",
+        action="append",
+        metavar="X,Z",
+        default=None,
+        help="move an actor's centred path off the rig's axis by (X, Z) metres; once per "
+        "actor in --motion order (X,Z or X Z; a negative X as --actor-offset-m=-1,0); an "
+        "actor without one stands 1.5 m along +x from the previous one (the first at 0,0)",
+    )
+    sim.add_argument(
+        "--actor-heading-deg",
         type=float,
-        nargs=2,
-        metavar=("X", "Z"),
-        default=(0.0, 0.0),
-        help="move the actor's centred path off the rig's axis by (X, Z) metres",
+        action="append",
+        default=None,
+        help="turn an actor about its path's centre, deg (+: from facing +z toward +x); once "
+        "per actor in --motion order (missing: 0)",
     )
     sim.add_argument(
         "--seconds", type=float, default=None, help="length (default: 8 s / whole BVH)"
@@ -537,13 +551,17 @@ def _config(path: Path | None) -> Config:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from kinectd.offline.simulate import SimulateRequest, run_simulate
+    from kinectd.offline.simulate import SimulateRequest, parse_actor_offset, run_simulate
     from kinectd.progress import terminal_progress
     from kinectd.recording.mcap_file import Compression
     from kinectd.sim.profiles import RigProfile
 
+    offsets = tuple(parse_actor_offset(tokens) for tokens in args.actor_offset_m or ())
     request = SimulateRequest(
-        motion=args.motion,
+        motion=args.motion[0],
+        motions=tuple(args.motion),
+        actor_offsets_m=offsets,
+        actor_headings_deg=tuple(args.actor_heading_deg or ()),
         out=args.out,
         seconds=args.seconds,
         start_s=args.start,
@@ -554,7 +572,6 @@ def _simulate(args: argparse.Namespace) -> int:
         rig_radius_m=args.rig_radius_m,
         rig_rotation_deg=args.rig_rotation_deg,
         sensor_height_m=args.sensor_height_m,
-        actor_offset_m=(args.actor_offset_m[0], args.actor_offset_m[1]),
         rig_profile=None if args.rig_profile is None else RigProfile(args.rig_profile),
     )
     with terminal_progress("simulate") as progress:

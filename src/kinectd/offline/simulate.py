@@ -10,6 +10,12 @@ puts the config's sensors, by name, on such a ring). ``actor_offset_m`` moves th
 centred path off the rig's axis. ``rig_profile`` (default: the config's ``[simulator]
 rig_profile``) picks the real rig the sensors imitate (:mod:`kinectd.sim.profiles`); the
 recording's metadata names it.
+
+Several actors: ``motions`` (one actor per motion spec, in order), ``actor_offsets_m`` (one
+(x, z) per actor; a missing one is placed ``DEFAULT_ACTOR_SPACING_M`` along +x from the
+previous actor) and ``actor_headings_deg`` (a turn of each actor about its own path's centre,
+missing ones 0). The single ``motion`` / ``actor_offset_m`` fields still describe a one-actor
+take exactly as before. The tracks are cut to the shortest one.
 """
 
 from __future__ import annotations
@@ -38,13 +44,15 @@ from kinectd.recording.mcap_file import Compression, RecordingWriter
 from kinectd.sim.profiles import RigProfile, profile_clocks, profile_params
 from kinectd.sim.rig import nearest_depth_m, ring_rig, sensor_names
 from kinectd.sim.session import SessionOptions, simulate_session
-from kinectd.sim.truth import TruthTrack, check_offset, load_truth
+from kinectd.sim.truth import TruthTrack, check_offset, load_truth, turned
 from kinectd.validation import ParamError
 
 log = logging.getLogger(__name__)
 
 # Hips nearer than this (depth) to a sensor: the body's front leaves the Kinect's 0.8 m range.
 _MIN_CLEARANCE_M = 0.9
+# Where an actor without an --actor-offset-m stands: this far along +x from the one before.
+DEFAULT_ACTOR_SPACING_M = 1.5
 
 
 @dataclass(frozen=True)
@@ -68,6 +76,11 @@ class SimulateRequest:
     sensor_height_m: float | None = None
     actor_offset_m: tuple[float, float] = (0.0, 0.0)  # (x, z) of the centred path, metres
     rig_profile: RigProfile | None = None  # None: the config's [simulator] rig_profile
+    # Several actors (empty: the one actor of ``motion`` at ``actor_offset_m``). ``motions``
+    # starts with ``motion``; offsets and headings go in motion order, at most one each.
+    motions: tuple[str, ...] = ()
+    actor_offsets_m: tuple[tuple[float, float], ...] = ()
+    actor_headings_deg: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.rig_profile is not None and not isinstance(self.rig_profile, RigProfile):
@@ -81,6 +94,44 @@ class SimulateRequest:
         _check_number("rig_rotation_deg", self.rig_rotation_deg, positive=False)
         _check_number("sensor_height_m", self.sensor_height_m, positive=True)
         check_offset(self.actor_offset_m, "actor_offset_m")
+        if self.motions and self.motions[0] != self.motion:
+            raise ParamError("motion", f"the first of motions {list(self.motions)}", self.motion)
+        count = len(self.actor_motions)
+        if len(self.actor_offsets_m) > count:
+            raise ParamError(
+                "actor_offset_m",
+                f"at most one offset per motion ({count})",
+                f"{len(self.actor_offsets_m)} offsets",
+            )
+        for offset in self.actor_offsets_m:
+            check_offset(offset, "actor_offset_m")
+        if len(self.actor_headings_deg) > count:
+            raise ParamError(
+                "actor_heading_deg",
+                f"at most one heading per motion ({count})",
+                f"{len(self.actor_headings_deg)} headings",
+            )
+        for heading in self.actor_headings_deg:
+            _check_number("actor_heading_deg", heading, positive=False)
+
+    @property
+    def actor_motions(self) -> tuple[str, ...]:
+        """One motion spec per actor (A)."""
+        return self.motions or (self.motion,)
+
+    def placements(self) -> list[tuple[float, float, float]]:
+        """(x, z, heading_deg) of each actor (A): given, or spaced from the previous one."""
+        out: list[tuple[float, float, float]] = []
+        for a in range(len(self.actor_motions)):
+            if a < len(self.actor_offsets_m):
+                x, z = (float(v) for v in self.actor_offsets_m[a])
+            elif a == 0:
+                x, z = float(self.actor_offset_m[0]), float(self.actor_offset_m[1])
+            else:
+                x, z = out[-1][0] + DEFAULT_ACTOR_SPACING_M, out[-1][1]
+            heading = float(self.actor_headings_deg[a]) if a < len(self.actor_headings_deg) else 0.0
+            out.append((x, z, heading))
+        return out
 
     @property
     def ring_options(self) -> bool:
@@ -97,6 +148,21 @@ def _check_number(option: str, value: float | None, *, positive: bool) -> None:
     if not ok or (positive and value <= 0.0):
         expected = "a finite number > 0" if positive else "a finite number"
         raise ParamError(option, expected, value)
+
+
+def parse_actor_offset(tokens: Sequence[str]) -> tuple[float, float]:
+    """One ``--actor-offset-m``: "X,Z" (or the two tokens "X" "Z") in metres.
+
+    Raises a ParamError naming ``--actor-offset-m`` unless it is two finite numbers.
+    """
+    parts = [p for t in tokens for p in t.split(",")] if len(tokens) == 1 else list(tokens)
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 2 or not all(np.isfinite(v) for v in values):
+        raise ParamError("--actor-offset-m", "X,Z: two finite numbers in metres", " ".join(tokens))
+    return values[0], values[1]
 
 
 @dataclass(frozen=True)
@@ -170,14 +236,27 @@ def run_simulate(
     ``progress`` counts simulated milliseconds (the capture count is known only at the end).
     """
     started = time.perf_counter()
-    track = load_truth(
-        request.motion,
-        request.seconds,
-        start_s=request.start_s,
-        offset_m=(float(request.actor_offset_m[0]), float(request.actor_offset_m[1])),
-    )
+    placements = request.placements()
+    tracks = [
+        turned(
+            load_truth(spec, request.seconds, start_s=request.start_s, offset_m=(x, z)),
+            heading,
+            (x, z),
+        )
+        for spec, (x, z, heading) in zip(request.actor_motions, placements, strict=True)
+    ]
+    track = tracks[0]
     rig, names = _rig(request, cfg)
-    _warn_if_near(track, rig, names)
+    for t in tracks:
+        _warn_if_near(t, rig, names)
+    truth = track.joints_world_m
+    if len(tracks) > 1:
+        # All truth tracks sample the same rate from 0: cut them to the shortest, stacked.
+        samples = min(t.times_s.shape[0] for t in tracks)
+        if any(t.times_s.shape[0] != samples for t in tracks):
+            log.info("actors' motions differ in length: simulating the shortest")
+        track = TruthTrack(track.times_s[:samples], track.joints_world_m[:samples], track.source)
+        truth = np.stack([t.joints_world_m[:samples] for t in tracks])
     rng = np.random.default_rng(request.seed)
     profile = request.rig_profile or cfg.simulator.rig_profile
     params = profile_params(profile)
@@ -195,11 +274,16 @@ def run_simulate(
         "start_s": f"{request.start_s:.6f}",
         "seed": str(request.seed),
         "sensors": ",".join(names),
-        "actor_offset_m": f"{request.actor_offset_m[0]:.6f},{request.actor_offset_m[1]:.6f}",
+        "actor_offset_m": f"{placements[0][0]:.6f},{placements[0][1]:.6f}",
         "rig_profile": profile.value,
+        "motions": ",".join(request.actor_motions),
+        "actors": str(len(tracks)),
         # calibrate skeleton locks hardware-synced sensors' frames to one grid.
         SYNC_METADATA_KEY: HARDWARE_SYNC if params.clocks.hardware_sync else FREE_RUNNING,
     }
+    if len(tracks) > 1:
+        metadata["actor_offsets_m"] = ";".join(f"{x:.6f},{z:.6f}" for x, z, _ in placements)
+        metadata["actor_headings_deg"] = ",".join(f"{h:.6f}" for _, _, h in placements)
     paths = split_paths(request.out, names) if request.split_sensors else None
     with contextlib.ExitStack() as files:
         writers = _writers(request, names, metadata, paths, files)
@@ -208,9 +292,7 @@ def run_simulate(
             writers[name].write(encode_calibration(message), 0)
         count = 0
         ticker = Ticker(progress, round(track.duration_s * 1000), "ms")
-        for capture in simulate_session(
-            track.times_s, track.joints_world_m, rig, names, clocks, rng, options
-        ):
+        for capture in simulate_session(track.times_s, truth, rig, names, clocks, rng, options):
             stamp_ns = capture.frame.host_ts_ns
             writer = writers[capture.frame.sensor]
             # Truth first: a reader that fuses a set as soon as its last frame arrives has

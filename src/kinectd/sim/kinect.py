@@ -168,6 +168,11 @@ class KinectNoise:
             otherwise with this time constant (0 = no lag, only the INFERRED state).
         skeleton_loss_prob: fraction of the failures that lose the whole skeleton for their
             duration: ``skeleton_valid`` False, every joint NOT_TRACKED (guess, modest).
+        max_bodies: how many skeletons the sensor's tracker follows at once (Kinect v1 SDK:
+            2 fully tracked users; Azure Body Tracking: 6 here). With more people in view the
+            nearest win (only used by scenes with several actors).
+        lost_occluded_fraction: a body with more than this fraction of its J joints hidden
+            behind ANOTHER actor is lost by the sensor (guess; several actors only).
     """
 
     sigma_torso_m: float = 0.003
@@ -201,6 +206,8 @@ class KinectNoise:
     burst_duration_s: tuple[float, float] = (0.1, 0.3)
     burst_lag_s: float = 0.1
     skeleton_loss_prob: float = 0.1
+    max_bodies: int = 2
+    lost_occluded_fraction: float = 0.6
 
     def __post_init__(self) -> None:
         non_negative = (
@@ -228,7 +235,18 @@ class KinectNoise:
             value = getattr(self, key)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{key}: expected a number >= 0, got {value!r}")
-        for key in ("occluder_pull", "profile_inferred_prob", "skeleton_loss_prob"):
+        if (
+            not isinstance(self.max_bodies, int)
+            or isinstance(self.max_bodies, bool)
+            or self.max_bodies < 1
+        ):
+            raise ValueError(f"max_bodies: expected a whole number >= 1, got {self.max_bodies!r}")
+        for key in (
+            "occluder_pull",
+            "profile_inferred_prob",
+            "skeleton_loss_prob",
+            "lost_occluded_fraction",
+        ):
             if not 0.0 <= getattr(self, key) <= 1.0:
                 raise ValueError(f"{key}: expected a number in [0, 1], got {getattr(self, key)!r}")
         if self.surface_offset_m is not None and not (
@@ -329,6 +347,31 @@ def _occlusion(
     seen_m = seen_mm / 1000.0
     occluded = visible & (seen_mm > 0) & ~own & (seen_m < own_surface_m - params.occlusion_margin_m)
     return occluded, seen_m
+
+
+def occluded_joints(
+    joints_world_m: npt.ArrayLike,
+    calibration: SensorCalibration,
+    depth_mm: npt.NDArray[np.uint16],
+    labels: npt.NDArray[np.int16],
+    params: KinectNoise = KinectNoise(),
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
+    """Which joints (J,) the tracker's occlusion test calls occluded, and their pixels (J, 2).
+
+    The same test :class:`SimulatedTracker` applies (the noise-free ``depth_mm`` (H, W) shows
+    a surface clearly in front of the joint's own surface, and ``labels`` (H, W) there names
+    none of the joint's own parts), without any randomness; pixels are (u, v), (0, 0) for
+    joints out of view (never occluded).
+    """
+    joints_world = _check_inputs(joints_world_m, calibration, depth_mm, labels)
+    intr = calibration.depth
+    truth = transform_points(invert_rigid(calibration.world_from_sensor), joints_world)
+    uv, z = intr.project(truth)
+    visible = _in_view(uv, z, intr.width_px, intr.height_px, params)
+    pixels = np.zeros((truth.shape[0], 2), dtype=np.intp)
+    pixels[visible] = np.rint(uv[visible]).astype(np.intp)
+    occluded, _ = _occlusion(truth, pixels, visible, depth_mm, labels, params=params)
+    return occluded, pixels
 
 
 def _surface_placement(

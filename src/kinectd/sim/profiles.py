@@ -81,6 +81,11 @@ class RigProfileParams:
     clocks: ClockModel = field(default_factory=ClockModel)
     interference: Interference = field(default_factory=Interference)
 
+    @property
+    def tracker_limit(self) -> int:
+        """How many skeletons each sensor tracks at once (``noise.max_bodies``)."""
+        return self.noise.max_bodies
+
 
 # Fitted on bench/rig_profiles.py's sweep to a real Azure Kinect pair's two published
 # figures (sensor disagreement after rigid alignment 2.3 cm median, bone-length std
@@ -109,6 +114,9 @@ AZURE_NOISE = KinectNoise(
     predict_outside_image=True,
     burst_rate_per_s=0.2,
     skeleton_loss_prob=0.05,
+    # The Body Tracking SDK has no fixed skeleton limit; 6 matches the Kinect's six player
+    # slots and keeps crowded scenes bounded (Kinect v1: 2, the KinectNoise default).
+    max_bodies=6,
 )
 
 _PROFILES = {

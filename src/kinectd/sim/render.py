@@ -11,6 +11,7 @@ Shapes: K capsules, H x W pixels.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -556,6 +557,58 @@ def render_rgb(
         _draw_head(image, hits, head, face_image, drawing)
     out: RgbImage = np.clip(np.rint(image), 0.0, 255.0).astype(np.uint8)
     return out
+
+
+def render_rgb_actors(
+    capsules_world: Sequence[Capsules],
+    calibration: SensorCalibration,
+    joints_world_m: Sequence[npt.ArrayLike],
+    face_image: RgbImage | None,
+    *,
+    environment: Environment = Environment(),
+    drawing: FaceDrawing = FaceDrawing(),
+) -> RgbImage:
+    """RGB image (H, W, 3) uint8 of several actors (A capsule sets, A (J, 3) poses).
+
+    One z-buffered ray cast of every actor's capsules (the nearer surface wins, so actors
+    hide each other), shaded as :func:`render_rgb`; each actor's face or hair is painted on
+    the head pixels that actor owns. One actor gives :func:`render_rgb`'s image.
+    """
+    if len(capsules_world) != len(joints_world_m) or not capsules_world:
+        raise ValueError(
+            f"capsules_world, joints_world_m: expected one per actor (A >= 1), got "
+            f"{len(capsules_world)} and {len(joints_world_m)}"
+        )
+    parts = capsules_world[0].count
+    world_from_rgb = calibration.world_from_sensor @ invert_rigid(calibration.rgb_from_depth)
+    rgb_from_world = invert_rigid(world_from_rgb)
+    scene = concat_capsules(capsules_world).transformed(rgb_from_world)
+    hits = raycast(scene, calibration.rgb, world_from_rgb, environment, shading=True)
+    body = hits.label >= 0
+    owner = np.where(body, hits.label // parts, -1)
+    part = np.where(body, hits.label % parts, LABEL_BACKGROUND).astype(np.int16)
+    image = _compose(RayHits(hits.z_m, part, hits.surface, hits.shade))
+    for actor, (capsules, joints) in enumerate(zip(capsules_world, joints_world_m, strict=True)):
+        own = np.where(owner == actor, part, LABEL_BACKGROUND).astype(np.int16)
+        if not np.any(own == int(BodyPart.HEAD)):
+            continue
+        head = _HeadView(
+            capsules, np.asarray(joints, dtype=np.float64), calibration.rgb, world_from_rgb
+        )
+        _draw_head(
+            image, RayHits(hits.z_m, own, hits.surface, hits.shade), head, face_image, drawing
+        )
+    out: RgbImage = np.clip(np.rint(image), 0.0, 255.0).astype(np.uint8)
+    return out
+
+
+def concat_capsules(capsules: Sequence[Capsules]) -> Capsules:
+    """One capsule set of several (A sets of P each): capsule a * P + k is set a's k-th."""
+    return Capsules(
+        np.concatenate([c.a for c in capsules]),
+        np.concatenate([c.b for c in capsules]),
+        np.concatenate([c.radius_m for c in capsules]),
+    )
 
 
 @dataclass(frozen=True)

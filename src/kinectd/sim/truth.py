@@ -119,6 +119,24 @@ def _offset(joints: FloatArray, offset_m: tuple[float, float]) -> FloatArray:
     return out
 
 
+def turned(track: TruthTrack, heading_deg: float, centre_xz: tuple[float, float]) -> TruthTrack:
+    """The track turned by ``heading_deg`` about the vertical through ``centre_xz`` (x, z).
+
+    Positive turns the actor from facing +z toward +x (a right-handed turn about +y): an actor
+    placed at an offset, turned about its own path's centre.
+    """
+    if heading_deg == 0.0:
+        return track
+    a = np.radians(heading_deg)
+    c, s = np.cos(a), np.sin(a)
+    out = track.joints_world_m.copy()
+    x = out[..., 0] - centre_xz[0]
+    z = out[..., 2] - centre_xz[1]
+    out[..., 0] = centre_xz[0] + c * x + s * z
+    out[..., 2] = centre_xz[1] - s * x + c * z
+    return TruthTrack(track.times_s, out, track.source)
+
+
 def path_radius_m(track: TruthTrack) -> float:
     """How far from the rig's axis the hip centre goes (horizontal), metres."""
     hips = track.joints_world_m[:, 0, :]
