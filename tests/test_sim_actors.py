@@ -16,12 +16,8 @@ from kinectd.config import Config
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.camera import KINECT_V1_DEPTH, KINECT_V1_RGB, look_at, transform_points
 from kinectd.offline.simulate import SimulateRequest, run_simulate
-from kinectd.protocol.messages import (
-    FrameMessage,
-    TruthMessage,
-    decode,
-    message_from_envelope,
-)
+from kinectd.protocol.codec import decode
+from kinectd.protocol.messages import FrameMessage, TruthMessage, message_from_envelope
 from kinectd.recording.mcap_file import read_metadata, read_recording
 from kinectd.sim.actors import (
     BodyIds,
