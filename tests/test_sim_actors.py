@@ -30,7 +30,7 @@ from kinectd.sim.body import body_capsules
 from kinectd.sim.clocks import random_clock
 from kinectd.sim.kinect import KinectNoise
 from kinectd.sim.profiles import RigProfile, profile_params
-from kinectd.sim.render import render_depth_labels
+from kinectd.sim.render import face_photo, render_depth_labels, render_rgb, render_rgb_actors
 from kinectd.sim.session import Capture, SessionOptions, simulate_session
 from kinectd.sim.truth import load_truth, turned
 from kinectd.skeleton.states import TrackingState
@@ -269,3 +269,22 @@ def test_a_one_actor_take_is_unchanged(tmp_path: Path) -> None:
             h.update(bytes(part))
     assert h.hexdigest() == _ONE_ACTOR
     assert read_metadata(out)["actors"] == "1"
+
+
+def test_rgb_of_several_actors_is_z_buffered_and_one_actor_is_render_rgb() -> None:
+    pose = load_truth("builtin:punches", 0.1).joints_world_m[0]
+    near = pose + np.array([0.2, 0.0, 1.0])
+    cal = _sensor(0.0, 3.2)
+    face = face_photo()
+    one = render_rgb_actors([body_capsules(pose)], cal, [pose], face)
+    assert np.array_equal(one, render_rgb(body_capsules(pose), cal, pose, face))
+    both = render_rgb_actors(actor_capsules([pose, near]), cal, [pose, near], face)
+    alone_near = render_rgb(body_capsules(near), cal, near, face)
+    behind = pose + np.array([0.0, 0.0, 100.0])  # behind the sensor: an empty scene
+    empty = render_rgb(body_capsules(behind), cal, behind, face)
+    mask = np.any(alone_near != empty, axis=-1)  # where the near actor shows alone
+    assert mask.sum() > 1000
+    # The near actor covers the far one: there the image is the near actor's alone.
+    assert np.array_equal(both[mask], alone_near[mask])
+    alone_far = render_rgb(body_capsules(pose), cal, pose, face)
+    assert np.any(alone_far[mask] != both[mask])
