@@ -3,7 +3,6 @@ another actor, body ids, protocol 1.4 frames and truth, the ``simulate`` CLI con
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from dataclasses import replace
 from pathlib import Path
@@ -252,22 +251,16 @@ def test_bad_actor_options_name_the_option(
 
 # sha256 of every message of a one-actor take made at 99e5472, before several actors: the
 # one-actor path must stay bit for bit (test_rig_profiles.py checks older takes' digests).
-_ONE_ACTOR = "60e3b4c65c6a4193a70b5563d8d006d53aafa9bba3dd22a9011b299961f7e713"
-
-
 def test_a_one_actor_take_is_unchanged(tmp_path: Path) -> None:
+    # The digests of tests/test_rig_profiles.py: the takes of before several actors.
+    from test_rig_profiles import BEFORE_PROFILES, _digest
+
     out = tmp_path / "one.mcap"
     run_simulate(
         SimulateRequest("builtin:punches", out, seconds=0.3, sensors=2, seed=3, with_rgb=False),
         Config(),
     )
-    h = hashlib.sha256()
-    for m in read_recording(out):
-        h.update(m.topic.encode())
-        h.update(str(m.log_time_ns).encode())
-        for part in m.parts:
-            h.update(bytes(part))
-    assert h.hexdigest() == _ONE_ACTOR
+    assert _digest(out) == BEFORE_PROFILES[("builtin:punches", 2, 3)]
     assert read_metadata(out)["actors"] == "1"
 
 
