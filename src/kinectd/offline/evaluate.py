@@ -46,10 +46,18 @@ from kinectd.evaluation.report import (
 from kinectd.fusion.rig_checks import disagreement_warning, pose_warnings
 from kinectd.fusion.types import UnifiedSkeleton
 from kinectd.geometry.camera import transform_points
+from kinectd.offline.evaluate_persons import (
+    is_multiperson,
+    person_frames,
+    persons_block,
+    primary_person,
+    with_person,
+)
 from kinectd.protocol.codec import ProtocolError, decode
 from kinectd.protocol.messages import (
     FrameMessage,
     FrameSetEvaluation,
+    PersonsMessage,
     SkeletonMessage,
     TruthMessage,
     message_from_envelope,
@@ -77,6 +85,12 @@ class FusedRecording:
     bad_messages: int = 0
     sensors: tuple[str, ...] = ()  # as the fused recording's metadata lists them
     mode: str | None = None  # the configured fusion mode (``unified``), when recorded
+    # Protocol 1.4: the skeletons that carry a person id (one per person per frame set), per
+    # method in file order; kept apart because ``skeletons`` holds one skeleton per seq.
+    person_skeletons: dict[str, list[SkeletonMessage]] = field(
+        default_factory=lambda: defaultdict(list)
+    )
+    person_events: list[PersonsMessage] = field(default_factory=list)
 
 
 def read_fused(path: Path) -> FusedRecording:
@@ -94,7 +108,12 @@ def read_fused(path: Path) -> FusedRecording:
             log.warning("%s: dropped a bad message: %s", path, exc)
             continue
         if isinstance(msg, SkeletonMessage):
-            out.skeletons[msg.method][msg.seq] = msg
+            if msg.person_id is None:
+                out.skeletons[msg.method][msg.seq] = msg
+            else:
+                out.person_skeletons[msg.method].append(msg)
+        elif isinstance(msg, PersonsMessage):
+            out.person_events.append(msg)
         elif isinstance(msg, FrameMessage):
             out.frames[(msg.sensor, msg.seq)] = msg
         elif isinstance(msg, TruthMessage):
@@ -300,10 +319,22 @@ def evaluate(path: Path) -> tuple[dict[str, Any], Aligned]:
     """The report of the fused recording ``path``; RecordingError naming it if it is not one
     (not MCAP, empty, or without ``skeleton.unified`` messages)."""
     fused = read_fused(path)
-    if UNIFIED not in fused.skeletons:
+    if UNIFIED not in fused.skeletons and not fused.person_skeletons.get(UNIFIED):
         raise RecordingError(
             f"{path}: no skeleton.unified messages; expected the output of kinectd fuse"
         )
+    persons: dict[str, Any] | None = None
+    if is_multiperson(fused):
+        frames = person_frames(fused)
+        step_s = frame_time_s(frames.times_us.astype(np.float64) / 1e6)
+        persons = persons_block(fused, frames, frame_time_s=step_s)
+        if fused.person_skeletons.get(UNIFIED):
+            # The single-person part of the report (and the plots) is about one person:
+            # the one assigned to actor 0, the truth that part is judged against.
+            primary = primary_person(frames, [p["person_id"] for p in persons["persons"]])
+            if primary is not None:
+                fused = with_person(fused, frames, primary)
+            persons["primary_person_id"] = primary
     aligned = align(fused)
     report = build_report(
         aligned.methods, aligned.ideal_m, frame_time_s(aligned.times_s), aligned.views
@@ -318,6 +349,8 @@ def evaluate(path: Path) -> tuple[dict[str, Any], Aligned]:
     report["sensors"] = list(aligned.sensors)
     report["bad_messages"] = fused.bad_messages
     report["warnings"] = [f"{path}: {w}" for w in _warnings(fused, report)]
+    if persons is not None:
+        report.update(persons)
     return report, aligned
 
 
