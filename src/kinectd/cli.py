@@ -678,6 +678,7 @@ def _track(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from kinectd.evaluation.persons_report import format_persons
     from kinectd.offline.evaluate import (
         evaluate,
         format_table,
@@ -696,6 +697,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.html is not None:
         write_html(report, aligned, args.html)
     sys.stdout.write(format_table(report))
+    sys.stdout.write(format_persons(report))  # "" for a one-person recording
     return 0
 
 

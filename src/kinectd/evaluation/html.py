@@ -6,7 +6,9 @@ out. The page loads nothing: the CSS is inline and every plot is a ``data:image/
 so the file can be mailed or archived alone. Every string from the report is escaped.
 
 Sections: summary, the methods table (the columns of ``format_table``, the best value of
-each column highlighted), a table of the further stability and agreement metrics, per-joint
+each column highlighted), for a take of several performers the persons table (a row per
+true actor: its person id, coverage, CLEAR-MOT counts and each method's MPJPE on it, and the
+take's MOTA, MOTP and counts), a table of the further stability and agreement metrics, per-joint
 MPJPE and per-bone tables (|mean length - ideal|, length std over time and, with ground
 truth, |mean length - true length|; all in mm), the plots, and what the metrics mean. A
 recording without ground truth (an imported take) gets the ground-truth-free metrics only,
@@ -33,6 +35,7 @@ from typing import Any
 from kinectd.evaluation.report import (
     BEST_SINGLE,
     SENSOR_PREFIX,
+    UNIFIED,
     method_label,
     same_as_unified,
     table_methods,
@@ -384,6 +387,76 @@ def _per_item(
     return f'<h2>{_e(title)} ({_e(unit)})</h2><div class="wide">{_table(header, rows, key)}</div>'
 
 
+def _person_methods(persons: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The methods judged per person, ``unified`` first, then by name."""
+    names = {n for p in persons for n in p.get("methods", {})}
+    return sorted(names, key=lambda n: (n != UNIFIED, n))
+
+
+def _persons(report: Mapping[str, Any]) -> str:
+    """The persons table of a take of several performers: a row per true actor (its
+    assigned person id, coverage, its CLEAR-MOT counts and each method's MPJPE on that
+    person), and the take's CLEAR-MOT numbers; "" for a one-person report."""
+    persons = report.get("persons")
+    if not isinstance(persons, list):
+        return ""
+    names = _person_methods(persons)
+    rows = []
+    for p in persons:
+        pid = p.get("person_id")
+        who = _e(pid) if pid is not None else ("(one stream)" if p.get("tracked") else "none")
+        cells = [
+            f"<td>{_e(p.get('actor'))}</td>",
+            f'<td class="num">{who}</td>',
+            _num_cell(_number(p.get("covered_fraction")), 100.0, 1, False),
+            *(
+                f'<td class="num">{_e(p.get(k, chr(0x2013)))}</td>'
+                for k in ("id_switches", "misses", "fragmentations")
+            ),
+            # Nothing highlighted: a column compares different people, not methods.
+            *(
+                _num_cell(_number(p.get("methods", {}).get(n, {}).get("mpjpe_m")), 100.0, 2, False)
+                for n in names
+            ),
+        ]
+        rows.append(f"<tr>{''.join(cells)}</tr>")
+    header = [
+        "actor",
+        "person id",
+        "covered (%)",
+        "ID switches",
+        "misses",
+        "fragmentations",
+        *(f"MPJPE {n} (cm)" for n in names),
+    ]
+    table = f'<div class="fit">{_table(header, rows, "persons")}</div>'
+    mot = report.get("clear_mot", {})
+    method = mot.get("method", UNIFIED) if isinstance(mot, Mapping) else UNIFIED
+    summary_rows = [
+        ("MOTA", _format(_number(report.get("mota")), 100.0, 1) + " %"),
+        ("MOTP", _format(_number(report.get("motp_m")), 100.0, 2) + " cm"),
+        ("ID switches", _e(report.get("id_switches", "\u2013"))),
+        ("false positives", _e(report.get("false_positives", "\u2013"))),
+        ("misses", _e(report.get("misses", "\u2013"))),
+        ("fragmentations", _e(report.get("fragmentations", "\u2013"))),
+    ]
+    summary = "".join(f"<tr><th>{_e(k)}</th><td>{v}</td></tr>" for k, v in summary_rows)
+    gate = _number(mot.get("gate_m")) if isinstance(mot, Mapping) else None
+    legend = (
+        f"<p>One row per true actor. Each actor is assigned the one <code>{_e(method)}</code> "
+        "person that covers it in the most frame sets (within the gate"
+        + (f" of {gate:.2f} m" if gate is not None else "")
+        + " of its torso centre); every method is judged on that person's skeletons. "
+        "covered: the share of the actor's frame sets in which that person is on it. The "
+        "ID switches, misses, fragmentations and the CLEAR-MOT numbers below are "
+        f"<code>{_e(method)}</code>'s, matched frame by frame.</p>"
+    )
+    return (
+        f"<h2>Persons</h2>{legend}{table}"
+        f'<table class="summary clear_mot"><tbody>{summary}</tbody></table>'
+    )
+
+
 def _lengths_mm(report: Mapping[str, Any]) -> dict[str, dict[str, str]]:
     """The bone tables' extra columns: the fusion's ideal and, with truth, the true length."""
     out = {}
@@ -496,6 +569,7 @@ def render_html(report: Mapping[str, Any], images: Sequence[PlotImage] = ()) -> 
             f"<h1>kinectd evaluation: {_e(recording.rsplit('/', 1)[-1])}</h1>",
             _summary(report),
             _methods(report),
+            _persons(report),
             _more(report),
             _per_item(report, "per_joint_mpjpe_m", "Per-joint MPJPE", "joint", 100.0, "cm"),
             _per_item(
