@@ -387,6 +387,11 @@ def _per_item(
     return f'<h2>{_e(title)} ({_e(unit)})</h2><div class="wide">{_table(header, rows, key)}</div>'
 
 
+def _count(value: object) -> str:
+    """A count from the report, or a dash (null: no truth to count against)."""
+    return _e(value) if isinstance(value, int) and not isinstance(value, bool) else "\u2013"
+
+
 def _person_methods(persons: Sequence[Mapping[str, Any]]) -> list[str]:
     """The methods judged per person, ``unified`` first, then by name."""
     names = {n for p in persons for n in p.get("methods", {})}
@@ -410,7 +415,7 @@ def _persons(report: Mapping[str, Any]) -> str:
             f'<td class="num">{who}</td>',
             _num_cell(_number(p.get("covered_fraction")), 100.0, 1, False),
             *(
-                f'<td class="num">{_e(p.get(k, chr(0x2013)))}</td>'
+                f'<td class="num">{_count(p.get(k))}</td>'
                 for k in ("id_switches", "misses", "fragmentations")
             ),
             # Nothing highlighted: a column compares different people, not methods.
@@ -435,10 +440,10 @@ def _persons(report: Mapping[str, Any]) -> str:
     summary_rows = [
         ("MOTA", _format(_number(report.get("mota")), 100.0, 1) + " %"),
         ("MOTP", _format(_number(report.get("motp_m")), 100.0, 2) + " cm"),
-        ("ID switches", _e(report.get("id_switches", "\u2013"))),
-        ("false positives", _e(report.get("false_positives", "\u2013"))),
-        ("misses", _e(report.get("misses", "\u2013"))),
-        ("fragmentations", _e(report.get("fragmentations", "\u2013"))),
+        ("ID switches", _count(report.get("id_switches"))),
+        ("false positives", _count(report.get("false_positives"))),
+        ("misses", _count(report.get("misses"))),
+        ("fragmentations", _count(report.get("fragmentations"))),
     ]
     summary = "".join(f"<tr><th>{_e(k)}</th><td>{v}</td></tr>" for k, v in summary_rows)
     gate = _number(mot.get("gate_m")) if isinstance(mot, Mapping) else None
