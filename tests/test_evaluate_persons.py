@@ -10,11 +10,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-from persons_takes import PersonsTake, single_take, swap_take, write_take
 
 from kinectd.cli import main
 from kinectd.evaluation.metrics import mpjpe_m
 from kinectd.offline.evaluate import evaluate
+from persons_takes import PersonsTake, single_take, swap_take, write_take
 
 # Person 7 has a 1/8 m error on its actor, 9 one of 1/4 m (unified; select: half that).
 # Until frame set 5 they are on actors 0 and 1; from 6 on they are swapped, 2 m away.
