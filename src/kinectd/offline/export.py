@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from kinectd.export import bvh
 from kinectd.offline.evaluate import UNIFIED, frame_time_s, read_fused
-from kinectd.offline.export_tables import ExportError
+from kinectd.offline.export_tables import ExportError, choose_person, ids_of
 from kinectd.skeleton.topology import KINECT_V1
 
 log = logging.getLogger(__name__)
@@ -46,22 +46,38 @@ class FusedSeries:
     frame_time_s: float
 
 
-def read_series(path: Path, method: str = UNIFIED) -> FusedSeries:
-    """The ``skeleton.<method>`` series of a fused recording.
+def read_series(path: Path, method: str = UNIFIED, *, person: int | None = None) -> FusedSeries:
+    """The ``skeleton.<method>`` series of a fused recording: of ``person`` in a recording
+    of several (protocol 1.4; :func:`kinectd.offline.export_tables.choose_person`).
 
-    Raises ValueError naming the file when it holds no such skeletons (the available
-    methods listed).
+    Raises ExportError naming the file when it holds no such skeletons (the available
+    methods listed), or no such person (the person ids listed).
     """
     fused = read_fused(path)
-    by_seq = fused.skeletons.get(method)
-    if not by_seq:
-        found = ", ".join(sorted(m for m, s in fused.skeletons.items() if s)) or "none"
-        raise ExportError(
-            f"{path}: no skeleton.{method} messages (methods found: {found}); expected a "
-            "fused recording, the output of kinectd fuse"
+    by_seq = fused.skeletons.get(method) or {}
+    of_persons = fused.person_skeletons.get(method, [])
+    if not by_seq and not of_persons:
+        found = ", ".join(
+            sorted(
+                m
+                for m in {*fused.skeletons, *fused.person_skeletons}
+                if fused.skeletons.get(m) or fused.person_skeletons.get(m)
+            )
         )
-    seqs = sorted(by_seq)
-    skeletons = [by_seq[s].skeleton for s in seqs]
+        raise ExportError(
+            f"{path}: no skeleton.{method} messages (methods found: {found or 'none'}); "
+            "expected a fused recording, the output of kinectd fuse"
+        )
+    chosen = choose_person(path, method, ids_of(of_persons), person)
+    if chosen is None:
+        skeletons = [by_seq[s].skeleton for s in sorted(by_seq)]
+    else:
+        # One skeleton per person per frame set: this person's, in time order.
+        mine = sorted(
+            (m for m in of_persons if m.person_id == chosen),
+            key=lambda m: (m.skeleton.timestamp_us, m.seq),
+        )
+        skeletons = [m.skeleton for m in mine]
     times = np.array([s.timestamp_us for s in skeletons], dtype=np.float64) / 1e6
     b = len(KINECT_V1.bones)
     ideal = np.full(b, np.nan)
@@ -111,13 +127,19 @@ def bvh_take(series: FusedSeries, options: BvhOptions) -> tuple[bvh.BvhTake, Bvh
 
 
 def export_bvh(
-    fused: Path, out: Path, method: str = UNIFIED, options: BvhOptions | None = None
+    fused: Path,
+    out: Path,
+    method: str = UNIFIED,
+    options: BvhOptions | None = None,
+    *,
+    person: int | None = None,
 ) -> BvhResult:
-    """Write ``out`` (.bvh) from a fused recording's ``skeleton.<method>`` series.
+    """Write ``out`` (.bvh) from a fused recording's ``skeleton.<method>`` series (of
+    ``person``: :func:`read_series`).
 
     Nothing is written when the recording cannot be read (ValueError naming it).
     """
-    series = read_series(fused, method)
+    series = read_series(fused, method, person=person)
     try:
         take, result = bvh_take(series, options or BvhOptions())
     except ValueError as exc:
