@@ -135,6 +135,14 @@ def _add_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     exp.add_argument(
         "--method", default="unified", help="which skeleton.<method> to export (default unified)"
     )
+    exp.add_argument(
+        "--person",
+        type=int,
+        default=None,
+        metavar="ID",
+        help="a recording of several persons: export only this person id, under the given "
+        "names (default: every person, each as <stem>.person<ID><suffix>)",
+    )
     # One optional --FORMAT OUT per format (listed in _EXPORT_OUTPUTS); any number of them.
     outputs = exp.add_argument_group("outputs")
     outputs.add_argument("--bvh", type=Path, default=None, metavar="OUT.bvh", help="BVH motion")
@@ -998,6 +1006,8 @@ _EXPORT_OUTPUTS = ("bvh", "csv", "c3d")  # the --FORMAT options of kinectd expor
 
 
 def _export(args: argparse.Namespace) -> int:
+    from kinectd.offline.export_tables import choose_person, person_ids, person_path
+
     given = [f for f in _EXPORT_OUTPUTS if getattr(args, f) is not None]
     if not given:
         log.error(
@@ -1005,43 +1015,61 @@ def _export(args: argparse.Namespace) -> int:
             ", ".join(f"--{f} OUT.{f}" for f in _EXPORT_OUTPUTS),
         )
         return 1
-    _check_table_outputs(args)
-    if args.bvh is not None:
-        _export_bvh(args)
-    for fmt in ("csv", "c3d"):
-        if getattr(args, fmt) is not None:
-            _export_table(args, fmt)
+    _check_table_outputs(args, {f: getattr(args, f) for f in given})
+    ids = person_ids(args.fused, args.method)
+    # (person, format -> file) per file set: one person's files under the given names, or,
+    # for a recording of several persons without --person, each person's under
+    # <stem>.person<ID><suffix> (docs/export.md).
+    jobs: list[tuple[int | None, dict[str, Path]]]
+    if args.person is not None or len(ids) <= 1:
+        person = choose_person(args.fused, args.method, ids, args.person)
+        jobs = [(person, {f: getattr(args, f) for f in given})]
+    else:
+        jobs = [(pid, {f: person_path(getattr(args, f), pid) for f in given}) for pid in ids]
+    for _, outs in jobs:
+        _check_table_outputs(args, outs)
+    for person, outs in jobs:
+        if "bvh" in outs:
+            _export_bvh(args, outs["bvh"], person)
+        for fmt in ("csv", "c3d"):
+            if fmt in outs:
+                _export_table(args, fmt, outs[fmt], person)
     return 0
 
 
-def _check_table_outputs(args: argparse.Namespace) -> None:
+def _check_table_outputs(args: argparse.Namespace, outs: dict[str, Path]) -> None:
     from kinectd.offline.export_tables import check_outputs
 
-    check_outputs(args.fused, args.csv, args.c3d)  # before any output is written
+    check_outputs(args.fused, outs.get("csv"), outs.get("c3d"))  # before any output is written
 
 
-def _export_table(args: argparse.Namespace, fmt: str) -> None:
+def _person_note(person: int | None) -> str:
+    return "" if person is None else f" (person {person})"
+
+
+def _export_table(args: argparse.Namespace, fmt: str, out: Path, person: int | None) -> None:
     from kinectd.offline.export_tables import write_c3d, write_csv
     from kinectd.progress import terminal_progress
 
-    out: Path = getattr(args, fmt)
     with terminal_progress(f"export {fmt}") as progress:
-        result = (write_csv if fmt == "csv" else write_c3d)(args.fused, out, args.method, progress)
+        result = (write_csv if fmt == "csv" else write_c3d)(
+            args.fused, out, args.method, progress, person=person
+        )
     rate = f" at {result.rate_hz:.2f} Hz" if result.rate_hz is not None else ""
     sys.stdout.write(
-        f"{out}: {result.skeletons} skeletons of skeleton.{args.method} as {result.frames} "
-        f"frames{rate}\n"
+        f"{out}: {result.skeletons} skeletons of skeleton.{args.method}{_person_note(person)} "
+        f"as {result.frames} frames{rate}\n"
     )
 
 
-def _export_bvh(args: argparse.Namespace) -> None:
+def _export_bvh(args: argparse.Namespace, out: Path, person: int | None) -> None:
     from kinectd.export.bvh import BvhNaming, BvhRest, BvhUnits
     from kinectd.offline.export import BvhOptions, export_bvh
 
     options = BvhOptions(BvhNaming(args.naming), BvhRest(args.bvh_rest), BvhUnits(args.bvh_units))
-    result = export_bvh(args.fused, args.bvh, args.method, options)
+    result = export_bvh(args.fused, out, args.method, options, person=person)
     sys.stdout.write(
-        f"{args.bvh}: {result.frames} frames of skeleton.{args.method} at "
+        f"{out}: {result.frames} frames of skeleton.{args.method}{_person_note(person)} at "
         f"{1.0 / result.frame_time_s:.2f} fps, {args.naming} naming\n"
     )
 
