@@ -84,10 +84,13 @@ class PersonsTake:
         return out
 
 
-def write_take(path: Path, take: PersonsTake, *, skeleton_seq: str = "set") -> Path:
+def write_take(
+    path: Path, take: PersonsTake, *, skeleton_seq: str = "set", with_truth: bool = True
+) -> Path:
     """Write ``take`` as ``kinectd fuse`` would: per frame set the truth of its one capture
     (every actor), then each method's skeleton of each person. ``skeleton_seq``: ``"set"``
-    numbers the skeletons by frame set (shared by its persons), ``"message"`` counts them."""
+    numbers the skeletons by frame set (shared by its persons), ``"message"`` counts them;
+    without ``with_truth`` no truth is written (an imported take)."""
     counter = 0
     with RecordingWriter(path, metadata={"sensors": SENSOR, "mode": "solve"}) as writer:
         events = sorted(take.events, key=lambda e: e.timestamp_us)
@@ -96,18 +99,19 @@ def write_take(path: Path, take: PersonsTake, *, skeleton_seq: str = "set") -> P
             for e in [e for e in events if e.timestamp_us == t * STEP_US]:
                 writer.write(encode_persons(e), stamp)
             truth = take.truth[:, t]
-            writer.write(
-                encode_truth(
-                    TruthMessage(
-                        SENSOR,
-                        t,
-                        t * STEP_US * 1000,
-                        truth[0],
-                        other_actors_world_m=truth[1:] if len(truth) > 1 else None,
-                    )
-                ),
-                stamp,
-            )
+            if with_truth:
+                writer.write(
+                    encode_truth(
+                        TruthMessage(
+                            SENSOR,
+                            t,
+                            t * STEP_US * 1000,
+                            truth[0],
+                            other_actors_world_m=truth[1:] if len(truth) > 1 else None,
+                        )
+                    ),
+                    stamp,
+                )
             fused = (FusedFrame(SENSOR, t, stamp),)
             for method, persons in take.tracks.items():
                 for pid, by_t in persons.items():

@@ -142,3 +142,18 @@ def test_the_report_is_json_without_nan(tmp_path: Path) -> None:
     report = _report(tmp_path, take)
     assert report["clear_mot"]["num_objects"] == 10 + 6
     assert report["persons"][1]["frames_present"] == 6
+
+
+def test_person_skeletons_without_truth_list_the_ids_only(tmp_path: Path) -> None:
+    rec = write_take(tmp_path / "imported.fused.mcap", swap_take(), with_truth=False)
+    page = tmp_path / "report.html"
+    out = tmp_path / "report.json"
+    assert main(["evaluate", str(rec), "--json", str(out), "--html", str(page)]) == 0
+    report = json.loads(out.read_text())
+    assert report["persons"] == []
+    assert report["person_ids"] == [7, 9, 11]
+    assert report["mota"] is None
+    assert report["id_switches"] is None
+    # The single-person part is about the person with the most skeletons (7 and 9 tie: 7).
+    assert report["primary_person_id"] == 7
+    assert "<th>MOTA</th><td>\u2013</td>" in page.read_text()

@@ -392,6 +392,10 @@ def _count(value: object) -> str:
     return _e(value) if isinstance(value, int) and not isinstance(value, bool) else "\u2013"
 
 
+def _with_unit(value: float | None, scale: float, digits: int, unit: str) -> str:
+    return "\u2013" if value is None else f"{_format(value, scale, digits)} {unit}"
+
+
 def _person_methods(persons: Sequence[Mapping[str, Any]]) -> list[str]:
     """The methods judged per person, ``unified`` first, then by name."""
     names = {n for p in persons for n in p.get("methods", {})}
@@ -438,8 +442,8 @@ def _persons(report: Mapping[str, Any]) -> str:
     mot = report.get("clear_mot", {})
     method = mot.get("method", UNIFIED) if isinstance(mot, Mapping) else UNIFIED
     summary_rows = [
-        ("MOTA", _format(_number(report.get("mota")), 100.0, 1) + " %"),
-        ("MOTP", _format(_number(report.get("motp_m")), 100.0, 2) + " cm"),
+        ("MOTA", _with_unit(_number(report.get("mota")), 100.0, 1, "%")),
+        ("MOTP", _with_unit(_number(report.get("motp_m")), 100.0, 2, "cm")),
         ("ID switches", _count(report.get("id_switches"))),
         ("false positives", _count(report.get("false_positives"))),
         ("misses", _count(report.get("misses"))),

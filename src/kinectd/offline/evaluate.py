@@ -15,6 +15,11 @@ method has no message for, and for every ``sensor:<name>``), the set's time (``u
 capture in the set had a skeleton; ``sensor:<name>``: that sensor's capture had one). The
 sensors' views for the agreement metrics count a joint where its capture is TRACKED and the
 sensor is among the unified skeleton's ``facing`` in that set.
+
+Several performers (protocol 1.4: skeletons with a ``person_id``, or truth of several
+actors): the report also gets the persons block (``persons``, ``id_switches``, ``mota``,
+...; :mod:`kinectd.offline.evaluate_persons`, docs/evaluation.md "Several performers"), and
+the single-person part is about one person, the one assigned to actor 0 (``primary_person_id``).
 """
 
 from __future__ import annotations
@@ -316,8 +321,9 @@ def frame_time_s(times_s: FloatArray) -> float:
 
 
 def evaluate(path: Path) -> tuple[dict[str, Any], Aligned]:
-    """The report of the fused recording ``path``; RecordingError naming it if it is not one
-    (not MCAP, empty, or without ``skeleton.unified`` messages)."""
+    """The report of the fused recording ``path`` (with the persons block for a take of
+    several performers); RecordingError naming it if it is not one (not MCAP, empty, or
+    without ``skeleton.unified`` messages)."""
     fused = read_fused(path)
     if UNIFIED not in fused.skeletons and not fused.person_skeletons.get(UNIFIED):
         raise RecordingError(
