@@ -46,9 +46,9 @@ def pose(x_m: float) -> FloatArray:
     return out
 
 
-def skeleton(positions_m: FloatArray, t: int, flags: int = 0) -> UnifiedSkeleton:
+def skeleton(positions_m: FloatArray, timestamp_us: int, flags: int = 0) -> UnifiedSkeleton:
     return UnifiedSkeleton(
-        timestamp_us=t * STEP_US,
+        timestamp_us=timestamp_us,
         positions_m=np.asarray(positions_m, dtype=np.float64),
         orientations_xyzw=np.tile([0.0, 0.0, 0.0, 1.0], (J, 1)),
         states=np.full(J, TrackingState.TRACKED, dtype=np.uint8),
@@ -85,13 +85,13 @@ class PersonsTake:
 
 
 def write_take(
-    path: Path, take: PersonsTake, *, skeleton_seq: str = "set", with_truth: bool = True
+    path: Path, take: PersonsTake, *, stagger_us: int = 0, with_truth: bool = True
 ) -> Path:
     """Write ``take`` as ``kinectd fuse`` would: per frame set the truth of its one capture
-    (every actor), then each method's skeleton of each person. ``skeleton_seq``: ``"set"``
-    numbers the skeletons by frame set (shared by its persons), ``"message"`` counts them;
-    without ``with_truth`` no truth is written (an imported take)."""
-    counter = 0
+    (every actor), then each method's skeleton of each person, all under the set's ``seq``.
+    ``stagger_us``: the k-th person's skeletons are stamped k * stagger_us later (a person's
+    ``timestamp_us`` is the mean of its own captures'); without ``with_truth`` no truth is
+    written (an imported take)."""
     with RecordingWriter(path, metadata={"sensors": SENSOR, "mode": "solve"}) as writer:
         events = sorted(take.events, key=lambda e: e.timestamp_us)
         for t in range(take.frames):
@@ -114,14 +114,11 @@ def write_take(
                 )
             fused = (FusedFrame(SENSOR, t, stamp),)
             for method, persons in take.tracks.items():
-                for pid, by_t in persons.items():
+                for k, (pid, by_t) in enumerate(persons.items()):
                     if t not in by_t:
                         continue
-                    seq = t if skeleton_seq == "set" else counter
-                    counter += 1
-                    msg = SkeletonMessage(
-                        method, seq, stamp, 0, fused, skeleton(by_t[t], t), person_id=pid
-                    )
+                    stamped = skeleton(by_t[t], t * STEP_US + k * stagger_us)
+                    msg = SkeletonMessage(method, t, stamp, 0, fused, stamped, person_id=pid)
                     writer.write(encode_skeleton(msg), stamp)
     return path
 

@@ -31,10 +31,11 @@ def _report(tmp_path: Path, take: PersonsTake, **kwargs: Any) -> dict[str, Any]:
     return report
 
 
-@pytest.mark.parametrize("skeleton_seq", ["set", "message"])
-def test_two_actors_swapping_ids_count_two_switches(tmp_path: Path, skeleton_seq: str) -> None:
+@pytest.mark.parametrize("stagger_us", [0, 4000])
+def test_two_actors_swapping_ids_count_two_switches(tmp_path: Path, stagger_us: int) -> None:
     take = swap_take()
-    report = _report(tmp_path, take, skeleton_seq=skeleton_seq)
+    # Frame sets by seq: a person's timestamp_us is its own captures' mean, not the set's.
+    report = _report(tmp_path, take, stagger_us=stagger_us)
     # 2 actors x 10 frame sets = 20 objects; the swap costs each actor one switch, the
     # phantom person 11 (2 frame sets, 10 m from anyone) two false positives.
     assert report["id_switches"] == 2

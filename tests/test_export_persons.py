@@ -20,7 +20,7 @@ from persons_takes import J, single_take, swap_take, write_take
 
 @pytest.fixture
 def swap(tmp_path: Path) -> Path:
-    return write_take(tmp_path / "take.fused.mcap", swap_take(), skeleton_seq="message")
+    return write_take(tmp_path / "take.fused.mcap", swap_take(), stagger_us=4000)
 
 
 def _positions(path: Path) -> np.ndarray:

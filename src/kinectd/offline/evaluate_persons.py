@@ -5,11 +5,11 @@ frame set, each with its ``person_id`` and the set's ``timestamp_us``; the truth
 (``truth.<sensor>``) carry every actor (``TruthMessage.actors_world_m``). This module lines
 them up into the arrays :func:`kinectd.evaluation.persons_report.persons_report` takes:
 
-- Frame sets: the distinct ``timestamp_us`` of the ``skeleton.unified`` messages, in time
-  order (the messages of one set share it; their ``seq`` may count skeletons rather than
-  sets). A set's ``seq`` is the smallest of its unified messages' (the set counter when
-  they share one, as ``kinectd fuse`` numbers its sets). A frame set in which no person
-  was output has no message and is not seen.
+- Frame sets: the distinct ``seq`` of the ``skeleton.unified`` messages, ascending (a
+  multi-person ``kinectd fuse`` gives every person's message of a set the set's ``seq``;
+  their ``timestamp_us`` differ, each the mean of that person's own captures'). A set's time
+  is the mean of its messages' ``timestamp_us``. A frame set in which no person was output
+  has no message and is not seen.
 - Truth of a set: per actor, the mean of the truths of the captures its unified messages
   were fused from (the single-person rule, ``kinectd.offline.evaluate``); an actor absent
   (NaN) at one of those captures is absent from the set, and a set with a capture without
@@ -50,7 +50,7 @@ class PersonFrames:
 
     Attributes:
         seqs: (T,) each frame set's ``seq``.
-        times_us: (T,) each frame set's ``timestamp_us``.
+        times_us: (T,) each frame set's time: its skeletons' mean ``timestamp_us``.
         truth_m: (P, T, J, 3) every actor's truth, metres; NaN where absent or unknown;
             P = 0 without any truth.
         tracks: method -> person id -> (T, J, 3) that person's skeletons, NaN elsewhere.
@@ -91,21 +91,17 @@ def _set_truth(fused: FusedRecording, captures: Sequence[FusedFrame]) -> FloatAr
     return mean
 
 
-def _groups(fused: FusedRecording) -> tuple[list[Any], dict[str, list[SkeletonMessage]]]:
-    """The frame-set keys in order and every method's messages to sort into them: by
-    ``timestamp_us`` for person skeletons, by ``seq`` for one-person streams."""
+def _messages(fused: FusedRecording) -> dict[str, list[SkeletonMessage]]:
+    """Every method's messages: the person skeletons, else the one-person streams."""
     if any(fused.person_skeletons.values()):
-        msgs = {m: list(v) for m, v in fused.person_skeletons.items() if v}
-        keys = sorted({msg.skeleton.timestamp_us for msg in msgs.get(UNIFIED, [])})
-        return keys, msgs
-    msgs = {m: list(v.values()) for m, v in fused.skeletons.items() if v}
-    return sorted(fused.skeletons.get(UNIFIED, {})), msgs
+        return {m: list(v) for m, v in fused.person_skeletons.items() if v}
+    return {m: list(v.values()) for m, v in fused.skeletons.items() if v}
 
 
 def person_frames(fused: FusedRecording) -> PersonFrames:
     """The person skeletons and the actors' truth as arrays (module docstring)."""
-    by_id = any(fused.person_skeletons.values())
-    keys, msgs = _groups(fused)
+    msgs = _messages(fused)
+    keys = sorted({msg.seq for msg in msgs.get(UNIFIED, [])})
     index = {k: i for i, k in enumerate(keys)}
     num_frames = len(keys)
     j = KINECT_V1.num_joints
@@ -116,8 +112,7 @@ def person_frames(fused: FusedRecording) -> PersonFrames:
             continue
         out: dict[int, dict[int, SkeletonMessage]] = {}
         for msg in items:
-            key = msg.skeleton.timestamp_us if by_id else msg.seq
-            t = index.get(key)
+            t = index.get(msg.seq)
             if t is None:
                 continue  # a set without a unified skeleton: not one of the frame sets
             pid = msg.person_id if msg.person_id is not None else ANONYMOUS
@@ -129,10 +124,9 @@ def person_frames(fused: FusedRecording) -> PersonFrames:
     if duplicates:
         log.warning("%d skeletons repeat a person in a frame set: the first one kept", duplicates)
     unified = messages.get(UNIFIED, {})
-    seqs = [min(m[t].seq for m in unified.values() if t in m) for t in range(num_frames)]
     times = np.array(
         [
-            next(m[t] for m in unified.values() if t in m).skeleton.timestamp_us
+            round(np.mean([m[t].skeleton.timestamp_us for m in unified.values() if t in m]))
             for t in range(num_frames)
         ],
         dtype=np.int64,
@@ -149,7 +143,7 @@ def person_frames(fused: FusedRecording) -> PersonFrames:
                 pos[t] = msg.skeleton.positions_m
                 f[t] = int(msg.skeleton.flags)
             tracks[name][pid], flags[name][pid] = pos, f
-    return PersonFrames(seqs, times, truth, tracks, flags, messages)
+    return PersonFrames(keys, times, truth, tracks, flags, messages)
 
 
 def _truth(
@@ -186,15 +180,12 @@ def primary_person(frames: PersonFrames, assignment: Sequence[object]) -> int | 
 
 
 def with_person(fused: FusedRecording, frames: PersonFrames, person: int) -> FusedRecording:
-    """``fused`` with ``skeletons`` holding one person's skeletons (each under its frame set's
+    """``fused`` with ``skeletons`` holding one person's skeletons (under their frame sets'
     ``seq``), for the single-person evaluation."""
     skeletons: dict[str, dict[int, SkeletonMessage]] = dict(fused.skeletons)
     for name, by_person in frames.messages.items():
         by_set = by_person.get(person, {})
-        skeletons[name] = {
-            frames.seqs[t]: dataclasses.replace(msg, seq=frames.seqs[t])
-            for t, msg in by_set.items()
-        }
+        skeletons[name] = {frames.seqs[t]: msg for t, msg in by_set.items()}
     return dataclasses.replace(fused, skeletons=skeletons)
 
 
