@@ -184,9 +184,11 @@ def _add_calibration(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     imp.add_argument(
         "--body",
         default=None,
-        metavar="N|all",
+        metavar="N|all|each",
         help="ntu / wide-csv / k4abt: which person: N (default: wide-csv / k4abt body 0, ntu "
-        "the body followed), or all (each its own track SENSOR-bN)",
+        "the body followed), all (each its own track SENSOR-bN), or each (every body in its "
+        "sensor's frames with the file's body id, lowest id primary: for [fusion] persons = "
+        '"many")',
     )
     imp.add_argument(
         "--sensor",

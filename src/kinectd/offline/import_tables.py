@@ -26,8 +26,11 @@ kinectd's sensor frame (Kinect skeleton space: +x the sensor's left, +y up, +z f
 
 Bodies (``--body``, :class:`~kinectd.offline.importers.BodyChoice`): by default body 0 (for
 wide-csv the rows whose body column is 0, for k4abt the first body id to appear); ``N``
-another; ``all`` every body as its own track ``<sensor>-b<N>``. The take's notes say how many
-rows (frames) of other bodies were skipped. A frame in which only other bodies were seen is
+another; ``all`` every body as its own track ``<sensor>-b<N>``; ``each`` every body in its
+sensor's own frames as protocol 1.4 bodies, with the file's body id (wide-csv's body column,
+k4abt's ``body_id``), the lowest id present the frame's primary body
+(:func:`~kinectd.offline.importers.each_body_track`). The take's notes say how many rows
+(frames) of other bodies were skipped. A frame in which only other bodies were seen is
 imported with nothing tracked, so the frame timing stays. Each file's stamps are its sensor's
 clock; the take is shifted so its first frame is at 0 (the offset between files is kept).
 
@@ -54,9 +57,12 @@ from kinectd.offline.importers import (
     BodyChoice,
     BodyMode,
     ImportedTake,
+    PerBody,
     SensorTrack,
     TakeImportError,
+    body_counts,
     body_track_name,
+    each_body_track,
     shifted_to_zero,
 )
 from kinectd.skeleton.mapping import (
@@ -415,6 +421,19 @@ def load_wide_csv(
         rows = _read_wide(path, f)
         all_times = sorted({t for frames in rows.by_body.values() for t in frames})
         kept, note = _kept_bodies(path, rows, choice)
+        if choice.mode is BodyMode.EACH:
+            by_id: dict[int, PerBody] = {}
+            for k in kept:
+                track = _wide_track(rows.by_body[k], all_times, f)
+                present = np.array([t in rows.by_body[k] for t in all_times], dtype=bool)
+                by_id[k] = (track.joints_m, track.states, present)
+            tracks[name] = each_body_track(np.asarray(all_times, dtype=np.int64), by_id)
+            counts = body_counts(tracks[name])
+            notes.append(
+                f"{path.name}: bodies {', '.join(map(str, kept))} in {name}'s frames"
+                + (f" ({counts})" if counts else "")
+            )
+            continue
         if note:
             notes.append(note)
         for k in kept:
@@ -429,7 +448,7 @@ def load_wide_csv(
         "topology": f.topology.name,
         "units": f.units.value,
         "axes": f.axes.value,
-        "body": "all" if choice.mode is BodyMode.ALL else str(choice.index),
+        "body": choice.metadata,
     }
     take = ImportedTake(source, alignment, tracks, tuple(notes), metadata)
     return shifted_to_zero(take, "each file's clock; the first frame of the take at 0")
@@ -438,6 +457,8 @@ def load_wide_csv(
 def _kept_bodies(path: Path, rows: _Rows, choice: BodyChoice) -> tuple[list[int], str]:
     """The body values kept and a note on the rows of the others ('' when none)."""
     present = sorted(rows.by_body)
+    if choice.mode is BodyMode.EACH:
+        return present, ""
     if choice.mode is BodyMode.ALL:
         note = f"{path.name}: bodies {', '.join(map(str, present))}, one track each"
         return present, note if len(present) > 1 else ""
@@ -526,6 +547,17 @@ def _k4abt_body(path: Path, where: str, raw: Any, order: list[int]) -> _K4abtBod
     return _K4abtBody(body_id, ordered, confidence)
 
 
+def _check_unique_ids(path: Path, where: str, bodies: Sequence[_K4abtBody]) -> None:
+    """Two bodies with one id in a frame: no rule says which one a track follows."""
+    ids = [b.body_id for b in bodies]
+    for b, body_id in enumerate(ids):
+        if body_id in ids[:b]:
+            raise TakeImportError(
+                f"{path}: {where}.bodies[{b}].body_id {body_id} repeats "
+                f"bodies[{ids.index(body_id)}]: expected one body per id in a frame"
+            )
+
+
 def _read_k4abt(path: Path) -> _K4abtFile:
     try:
         data = json.loads(path.read_text())
@@ -564,12 +596,12 @@ def _read_k4abt(path: Path) -> _K4abtFile:
                 f"{path}: {where}: num_bodies {count!r} but {len(raw_bodies)} bodies"
             )
         times.append(t)
-        bodies.append(
-            [
-                _k4abt_body(path, f"{where}.bodies[{b}]", raw, order)
-                for b, raw in enumerate(raw_bodies)
-            ]
-        )
+        frame_bodies = [
+            _k4abt_body(path, f"{where}.bodies[{b}]", raw, order)
+            for b, raw in enumerate(raw_bodies)
+        ]
+        _check_unique_ids(path, where, frame_bodies)
+        bodies.append(frame_bodies)
     if not times:
         raise TakeImportError(f"{path}: no frames")
     metadata = {
@@ -603,6 +635,20 @@ def _k4abt_track(
     return times, v1_joints, v1_states
 
 
+def _k4abt_each(file: _K4abtFile, ids: Sequence[int]) -> SensorTrack:
+    """``--body each``: every body id of one file in its frames (sorted by stamp)."""
+    order = np.argsort(file.times_us, kind="stable")
+    times = np.asarray(file.times_us, dtype=np.int64)[order] * 1000
+    by_id: dict[int, PerBody] = {}
+    for body_id in ids:
+        _, joints, states = _k4abt_track(file, body_id)
+        present = np.array(
+            [any(b.body_id == body_id for b in file.bodies[f]) for f in order], dtype=bool
+        )
+        by_id[body_id] = (joints, states, present)
+    return each_body_track(times, by_id)
+
+
 def load_k4abt(
     paths: Sequence[Path], sensors: Sequence[str] | None = None, body: BodyChoice | None = None
 ) -> ImportedTake:
@@ -612,11 +658,19 @@ def load_k4abt(
     tracks: dict[str, SensorTrack] = {}
     notes = []
     metadata = {"topology": AZURE_KINECT.name, "units": "mm", "axes": Axes.K4A.value}
-    metadata["body"] = "all" if choice.mode is BodyMode.ALL else str(choice.index)
+    metadata["body"] = choice.metadata
     for name, path in zip(names, paths, strict=True):
         file = _read_k4abt(path)
         metadata |= {f"{key}.{name}": value for key, value in file.metadata.items()}
         ids = list(dict.fromkeys(b.body_id for bodies in file.bodies for b in bodies))
+        if choice.mode is BodyMode.EACH:
+            tracks[name] = _k4abt_each(file, ids)
+            counts = body_counts(tracks[name])
+            notes.append(
+                f"{path.name}: body ids {', '.join(map(str, sorted(ids)))} in {name}'s frames"
+                + (f" ({counts})" if counts else "")
+            )
+            continue
         if choice.mode is BodyMode.ALL:
             kept = list(enumerate(ids)) or [(0, -1)]
             if len(ids) > 1:

@@ -21,7 +21,9 @@ Formats:
   pixels, orientation w x y z, tracking state). Bodies (:class:`BodyChoice`): by default the
   body kept is the one tracked in the previous frame, else the first, and the take's notes
   count the frames that had other bodies; ``--body N`` keeps the N-th distinct body id (by
-  first appearance); ``--body all`` makes each body its own track ``<camera>-b<k>``. Joints
+  first appearance); ``--body all`` makes each body its own track ``<camera>-b<k>``;
+  ``--body each`` keeps every body in the camera's frames (protocol 1.4 bodies, NTU's body
+  ids; see :func:`each_body_track`). Joints
   are mapped onto Kinect v1 (``kinectd.skeleton.mapping``). No timestamps: the cameras
   recorded together at 30 fps, frame i of each is stamped i periods (the metadata says so).
 - ``csv``: a documented plain table any tool can write: a header line
@@ -66,11 +68,12 @@ from kinectd.progress import Progress, Ticker
 from kinectd.protocol.messages import (
     CalibrationMessage,
     FrameMessage,
+    TrackedBody,
     encode_calibration,
     encode_frame,
 )
 from kinectd.recording.mcap_file import RecordingWriter
-from kinectd.skeleton.mapping import mapping_to_kinect_v1, to_kinect_v1
+from kinectd.skeleton.mapping import JointMapping, mapping_to_kinect_v1, to_kinect_v1
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topologies import KINECT_V2
 from kinectd.skeleton.topology import KINECT_V1
@@ -90,9 +93,30 @@ class TakeImportError(KinectdError, ValueError):
 
 @dataclass(frozen=True)
 class SensorTrack:
+    """One sensor's frames: T frames, J joints.
+
+    ``joints_m`` / ``states`` are each frame's primary body (the one a one-person reader
+    fuses). Under ``--body each`` (:func:`each_body_track`) ``body_ids`` (T,) is that body's
+    id per frame and ``other_bodies`` holds, per frame (T entries), the further bodies
+    tracked in it; otherwise ``body_ids`` is None (id 0 on the wire) and ``other_bodies``
+    empty.
+    """
+
     times_ns: npt.NDArray[np.int64]  # (T,)
     joints_m: FloatArray  # (T, J, 3) sensor frame
     states: npt.NDArray[np.uint8]  # (T, J)
+    body_ids: npt.NDArray[np.int64] | None = None  # (T,)
+    other_bodies: tuple[tuple[TrackedBody, ...], ...] = ()  # T tuples of B_t - 1 bodies
+
+    def __post_init__(self) -> None:
+        count = len(self.times_ns)
+        if self.body_ids is not None and self.body_ids.shape != (count,):
+            raise ValueError(f"body_ids: expected shape ({count},), got {self.body_ids.shape}")
+        if self.other_bodies and len(self.other_bodies) != count:
+            raise ValueError(
+                f"other_bodies: expected one tuple per frame ({count}), got "
+                f"{len(self.other_bodies)}"
+            )
 
 
 @dataclass(frozen=True)
@@ -117,33 +141,99 @@ class BodyMode(Enum):
     FOLLOW = "follow"  # ntu's default: the body tracked in the previous frame, else the first
     INDEX = "index"  # one body: the N-th (what N means is the format's, see BodyChoice)
     ALL = "all"  # every body, each as its own track <sensor>-b<k>
+    EACH = "each"  # every body in the sensor's own frames (protocol 1.4 bodies, their ids)
 
 
 @dataclass(frozen=True)
 class BodyChoice:
-    """``--body``: ``N`` (an index >= 0) or ``all``; what N counts is the format's: ntu and
-    k4abt the N-th distinct body id by first appearance, wide-csv the ``body_idx`` value."""
+    """``--body``: ``N`` (an index >= 0), ``all`` or ``each``; what N counts is the format's:
+    ntu and k4abt the N-th distinct body id by first appearance, wide-csv the ``body_idx``
+    value. ``all``: a track per body (``<sensor>-b<k>``); ``each``: every body in its
+    sensor's frames, with its id (what ``[fusion] persons = "many"`` fuses)."""
 
     mode: BodyMode
     index: int = 0
 
     @classmethod
     def parse(cls, text: str) -> BodyChoice:
-        if text.strip().lower() == "all":
+        word = text.strip().lower()
+        if word == "all":
             return cls(BodyMode.ALL)
+        if word == "each":
+            return cls(BodyMode.EACH)
         try:
             index = int(text)
         except ValueError:
             index = -1
         if index < 0:
-            raise TakeImportError(f"--body: expected an index >= 0 or 'all', got {text!r}")
+            raise TakeImportError(
+                f"--body: expected an index >= 0 or 'all' (a track per body) or 'each' (every "
+                f"body in its sensor's frames), got {text!r}"
+            )
         return cls(BodyMode.INDEX, index)
+
+    @property
+    def metadata(self) -> str:
+        """The recording's ``body`` metadata value: ``all``, ``each`` or the index."""
+        return self.mode.value if self.mode in (BodyMode.ALL, BodyMode.EACH) else str(self.index)
 
 
 def body_track_name(sensor: str, body: int) -> str:
     """The track of one body under ``--body all``. A '-' rather than a '.': sensor names in a
     rig config are letters, digits, '_' and '-' only, and ``calibrate skeleton`` writes one."""
     return f"{sensor}-b{body}"
+
+
+PerBody = tuple[FloatArray, npt.NDArray[np.uint8], npt.NDArray[np.bool_]]
+"""One body id's (T, J, 3) joints, (T, J) states and (T,) presence over a sensor's frames."""
+
+
+def each_body_track(times_ns: npt.NDArray[np.int64], bodies: Mapping[int, PerBody]) -> SensorTrack:
+    """``--body each``: one sensor's track carrying every body of every frame.
+
+    Args:
+        times_ns: (T,) the frames' stamps.
+        bodies: body id -> (T, J, 3) joints (already in kinectd's frame, metres, Kinect v1),
+            (T, J) states and (T,) whether the body is in that frame.
+
+    The primary body of a frame (``joints_m`` / ``states`` / ``body_ids``) is the lowest body
+    id present in it: a stable rule a one-person reader can rely on (in a take with one
+    performer and passers-by, the performer usually has the lowest id; if not, pick the
+    person by id downstream). The others follow in id order. A frame without any body
+    keeps its place with nothing tracked (id 0), so the frame timing stays.
+    """
+    count = len(times_ns)
+    some = next(iter(bodies.values()), None)
+    joint_count = some[0].shape[1] if some is not None else KINECT_V1.num_joints
+    joints = np.full((count, joint_count, 3), np.nan)
+    states = np.zeros((count, joint_count), dtype=np.uint8)
+    ids = np.zeros(count, dtype=np.int64)
+    others: list[tuple[TrackedBody, ...]] = []
+    for f in range(count):
+        present = sorted(b for b, (_, _, there) in bodies.items() if there[f])
+        if present:
+            first = bodies[present[0]]
+            joints[f], states[f], ids[f] = first[0][f], first[1][f], present[0]
+        others.append(
+            tuple(
+                TrackedBody(
+                    b,
+                    bodies[b][0][f].astype(np.float32),
+                    bodies[b][1][f].astype(np.uint8),
+                )
+                for b in present[1:]
+            )
+        )
+    return SensorTrack(times_ns, joints, states, ids, tuple(others))
+
+
+def body_counts(track: SensorTrack) -> str:
+    """'B bodies in N of T frames' for a take's notes ('' when no frame has several)."""
+    several = sum(1 for extra in track.other_bodies if extra)
+    if not several:
+        return ""
+    most = 1 + max(len(extra) for extra in track.other_bodies)
+    return f"up to {most} bodies in a frame, {several} of {len(track.times_ns)} frames had several"
 
 
 def shifted_to_zero(take: ImportedTake, why: str) -> ImportedTake:
@@ -270,19 +360,40 @@ def load_ntu(paths: Sequence[Path], body: BodyChoice | None = None) -> ImportedT
     notes = []
     for camera, path in sorted(cameras):
         frames = _ntu_bodies(path)
+        times = (np.arange(len(frames)) * FRAME_PERIOD_NS).astype(np.int64)
+        if choice.mode is BodyMode.EACH:
+            sensors[camera] = _ntu_each(frames, times, mapping)
+            counts = body_counts(sensors[camera]) or "one body in a frame"
+            notes.append(f"{path.name}: every body in {camera}'s frames ({counts})")
+            continue
         tracks, note = _ntu_chosen(frames, choice, camera, path)
         if note:
             notes.append(note)
-        times = (np.arange(len(frames)) * FRAME_PERIOD_NS).astype(np.int64)
         for name, (joints_v2, states_v2) in tracks.items():
             joints, states = to_kinect_v1(joints_v2, states_v2, mapping)
             sensors[name] = SensorTrack(times, joints, states)
     counts = ", ".join(f"{c} {len(t.times_ns)}" for c, t in sensors.items())
     alignment = f"no timestamps: frame i of every camera at i / 30 s (frames: {counts})"
-    return ImportedTake(f"ntu {take}", alignment, sensors, tuple(notes))
+    metadata = {"body": choice.metadata} if choice.mode is BodyMode.EACH else {}
+    return ImportedTake(f"ntu {take}", alignment, sensors, tuple(notes), metadata)
 
 
-_NtuBody = tuple[str, FloatArray, npt.NDArray[np.uint8]]
+def _ntu_each(
+    frames: list[list[_NtuBody]],
+    times: npt.NDArray[np.int64],
+    mapping: JointMapping,
+) -> SensorTrack:
+    """``--body each``: every NTU body id (an integer, as the file writes it) in the frames."""
+    by_id: dict[int, PerBody] = {}
+    for body_id in dict.fromkeys(b[0] for bodies in frames for b in bodies):
+        chosen = [next((b for b in bodies if b[0] == body_id), None) for bodies in frames]
+        joints_v1, states_v1 = to_kinect_v1(*_ntu_track(chosen), mapping)
+        present = np.array([b is not None for b in chosen], dtype=bool)
+        by_id[body_id] = (joints_v1, states_v1, present)
+    return each_body_track(times, by_id)
+
+
+_NtuBody = tuple[int, FloatArray, npt.NDArray[np.uint8]]
 _NtuTrack = tuple[FloatArray, npt.NDArray[np.uint8]]
 
 
@@ -292,8 +403,19 @@ def _ntu_bodies(path: Path) -> list[list[_NtuBody]]:
         tokens = _Tokens(path, path.read_text().split("\n"))
     except OSError as exc:
         raise TakeImportError(f"{path}: cannot read ({exc})") from exc
-    frames = tokens.integer("frame count")
-    return [[_ntu_body(tokens) for _ in range(tokens.integer("body count"))] for _ in range(frames)]
+    out = []
+    for _ in range(tokens.integer("frame count")):
+        bodies: list[_NtuBody] = []
+        for _ in range(tokens.integer("body count")):
+            body, where = _ntu_body(tokens)
+            # Two bodies with one id in a frame: no rule says which one a track follows.
+            if any(b[0] == body[0] for b in bodies):
+                raise TakeImportError(
+                    f"{where}: body id {body[0]} twice in one frame, expected one body per id"
+                )
+            bodies.append(body)
+        out.append(bodies)
+    return out
 
 
 def _ntu_chosen(
@@ -348,8 +470,16 @@ def _ntu_track(chosen: Sequence[_NtuBody | None]) -> _NtuTrack:
     return joints, states
 
 
-def _ntu_body(tokens: _Tokens) -> _NtuBody:
+def _ntu_body(tokens: _Tokens) -> tuple[_NtuBody, str]:
+    """One body block and where its body line is (file:line)."""
     info = tokens.fields(10, "body line")
+    where = tokens.where()
+    try:
+        body_id = int(info[0])
+    except ValueError:
+        raise TakeImportError(
+            f"{where}: body id {info[0]!r}, expected an integer (NTU's tracking id)"
+        ) from None
     count = tokens.integer("joint count")
     if count != 25:
         raise TakeImportError(f"{tokens.where()}: {count} joints, expected 25 (Kinect v2)")
@@ -364,7 +494,7 @@ def _ntu_body(tokens: _Tokens) -> _NtuBody:
             raise TakeImportError(f"{tokens.where()}: a joint line of numbers ({exc})") from exc
         if states[j] > 2:
             raise TakeImportError(f"{tokens.where()}: tracking state {states[j]}, expected 0-2")
-    return info[0], joints, states
+    return (body_id, joints, states), where
 
 
 class _Tokens:
@@ -465,6 +595,9 @@ def with_clock_offsets(take: ImportedTake) -> ImportedTake:
     ``unknown`` where it cannot be estimated; ``clock_offset_correlation.<name>``) and notes.
     The stamps are not changed. Under ``--body all`` (metadata ``body`` = ``all``) each body's
     tracks are compared with the first track of the same body: other people move otherwise.
+    Under ``--body each`` the tracks' primary bodies (``joints_m``: the lowest body id in each
+    frame) are compared, the other bodies not: ids are the sensor's own and say nothing of
+    who is who across sensors.
     """
     groups: dict[str, list[str]] = {}
     for name in take.sensors:
@@ -565,6 +698,8 @@ def _write_take(take: ImportedTake, out: Path, progress: Progress | None) -> int
                 states=track.states[i],
                 calibration=unknown_pose,
                 skeleton_valid=bool((track.states[i] > 0).any()),
+                body_id=0 if track.body_ids is None else int(track.body_ids[i]),
+                other_bodies=track.other_bodies[i] if track.other_bodies else (),
             )
             writer.write(encode_frame(frame), ts)
             ticker.add()
