@@ -389,6 +389,10 @@ class SensorConfig:
     # n-th frame only (the frames between carry no skeleton).
     skeleton: SkeletonSource = SkeletonSource.DRIVER
     skeleton_every: int = 1
+    # blazepose only: the most people tracked per frame (mediapipe's num_poses); each is a
+    # body of the frame (protocol 1.4), ids kept by the nearest torso. 1: one person, the
+    # legacy graph, as before.
+    max_people: int = 1
     # The most depth.<name> / rgb.<name> images a second its capture sends while a recorder
     # (--frames), viewer or calibrate subscribes (absent: every frame's; 0: never). The
     # fusion worker subscribes to depth only with normals.cloud = "merged".
@@ -423,6 +427,15 @@ class SensorConfig:
                 raise ParamError(key, "a rate in Hz >= 0 (0: never; absent: every frame)", rate)
 
     def _check_skeleton(self) -> None:
+        people = self.max_people
+        if not isinstance(people, int) or isinstance(people, bool) or people < 1:
+            raise ParamError("max_people", "an integer >= 1 (1 = one person)", people)
+        if people != 1 and self.skeleton is not SkeletonSource.BLAZEPOSE:
+            raise ParamError(
+                "max_people",
+                f'1 unless skeleton = "blazepose" (skeleton is "{self.skeleton.value}")',
+                people,
+            )
         every = self.skeleton_every
         if not isinstance(every, int) or isinstance(every, bool) or every < 1:
             raise ParamError(

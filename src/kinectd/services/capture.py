@@ -59,6 +59,7 @@ from kinectd.protocol.messages import (
     CalibrationMessage,
     CaptureStages,
     FrameMessage,
+    TrackedBody,
     encode_calibration,
     encode_frame,
 )
@@ -253,12 +254,15 @@ class CaptureStats:
 
 @dataclass(frozen=True)
 class FrameSkeleton:
-    """What a published frame carries as its skeleton: joints (J, 3) float32, states (J,)."""
+    """What a published frame carries as its skeleton: joints (J, 3) float32, states (J,),
+    the body's id and the further bodies of the capture (protocol 1.4)."""
 
     joints_m: npt.NDArray[np.float32]
     states: npt.NDArray[np.uint8]
     valid: bool
     source: str
+    body_id: int = 0
+    other_bodies: tuple[TrackedBody, ...] = ()
 
 
 def no_skeleton(source: str = SKELETON_NONE) -> FrameSkeleton:
@@ -283,6 +287,8 @@ def tracked_skeleton(skeleton: RgbdSkeleton) -> FrameSkeleton:
         skeleton.states.astype(np.uint8),
         skeleton.skeleton_valid,
         SKELETON_BLAZEPOSE,
+        skeleton.body_id,
+        skeleton.other_bodies,
     )
 
 
@@ -475,6 +481,8 @@ class CaptureService:
             calibration=self.published_calibration,
             skeleton_valid=skeleton.valid,
             skeleton_source=skeleton.source,
+            body_id=skeleton.body_id,
+            other_bodies=skeleton.other_bodies,
             features=self._frame_features(frame, skeleton, host_ns),
             # Published: the last stamp before the message is encoded and sent (after the
             # features, which keyword order computes first).

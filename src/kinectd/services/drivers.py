@@ -142,7 +142,7 @@ def skeleton_tracker(sensor: SensorConfig) -> SkeletonFromRgbd | None:
     )
 
     try:
-        source = BlazePoseTracker()
+        source = BlazePoseTracker(max_people=sensor.max_people)
     except TrackerUnavailableError as exc:
         raise DriverError(f'sensor {sensor.name!r}: skeleton = "blazepose": {exc}') from exc
     return SkeletonFromRgbd(source, published_calibration(sensor), time.perf_counter)

@@ -10,6 +10,14 @@ the headless build kinectd uses: the install instructions replace it again.
 Only the "full" landmark model (``model_complexity=1``) ships in the wheel; mediapipe would
 download the lite and heavy ones at run time, which a sensor host cannot rely on.
 
+Several people (``max_people`` > 1): the legacy graph finds one person only, so the tasks
+API's ``PoseLandmarker`` runs with ``num_poses = max_people``. Its ``.task`` bundle is not in
+the wheel (mediapipe downloads it); :func:`pose_task_bundle` assembles one in memory from
+the wheel's own two models (the same detector and full landmark model the legacy graph
+runs), adding the input normalisation metadata the tasks API requires (the values the
+legacy graph uses: [-1, 1] for the detector, [0, 1] for the landmarks). With
+``max_people`` 1 the legacy graph runs exactly as before.
+
 mediapipe's C++ side logs a few lines to stderr when a graph starts (absl, before its log is
 initialised: not silenceable from Python); protobuf's deprecation warning on each
 ``process`` is filtered here.
@@ -18,10 +26,13 @@ initialised: not silenceable from Python); protobuf's deprecation warning on eac
 from __future__ import annotations
 
 import importlib.util
+import io
 import logging
 import math
 import warnings
+import zipfile
 from enum import Enum
+from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any, Self
 
@@ -98,6 +109,92 @@ class _Graph:
         self.close()
 
 
+def pose_task_bundle() -> bytes:
+    """A PoseLandmarker ``.task`` bundle (a zip) made of the wheel's pose models.
+
+    Raises:
+        TrackerUnavailableError: mediapipe is not installed.
+    """
+    try:
+        import mediapipe  # noqa: PLC0415 (optional extra)
+        from mediapipe.tasks.python.metadata.metadata_writers import (  # noqa: PLC0415
+            metadata_info,
+            metadata_writer,
+        )
+    except ImportError as exc:
+        raise TrackerUnavailableError(
+            f"the BlazePose tracker needs mediapipe, which is not installed ({exc}); install "
+            f"it with: {INSTALL_HINT}"
+        ) from exc
+    root = Path(mediapipe.__file__).parent / "modules"
+    rgb = metadata_info._metadata_fb.ColorSpaceType.RGB
+
+    def with_metadata(path: Path, mean: float, std: float, outputs: int) -> bytes:
+        writer = metadata_writer.MetadataWriter.create(bytearray(path.read_bytes()))
+        writer.add_general_info(path.stem, "kinectd: the mediapipe wheel's model")
+        writer.add_image_input(norm_mean=[mean], norm_std=[std], color_space_type=rgb)
+        for i in range(outputs):
+            writer.add_feature_output(name=f"output_{i}")
+        model, _ = writer.populate()
+        return bytes(model)
+
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as bundle:
+        # The names the PoseLandmarker graph looks for in a bundle.
+        bundle.writestr(
+            "pose_detector.tflite",
+            with_metadata(root / "pose_detection" / "pose_detection.tflite", 127.5, 127.5, 2),
+        )
+        bundle.writestr(
+            "pose_landmarks_detector.tflite",
+            with_metadata(root / "pose_landmark" / "pose_landmark_full.tflite", 0.0, 255.0, 5),
+        )
+    return buffer.getvalue()
+
+
+class _PoseLandmarkerGraph:
+    """The tasks API's PoseLandmarker behind the legacy graph's ``process``: several people."""
+
+    _FRAME_MS = 33  # video mode wants rising stamps; their spacing only paces its tracking
+
+    def __init__(
+        self,
+        max_people: int,
+        min_detection_confidence: float,
+        min_tracking_confidence: float,
+        *,
+        static_image_mode: bool,
+        segmentation: bool,
+    ) -> None:
+        import mediapipe  # noqa: PLC0415 (optional extra; pose_task_bundle checked it)
+        from mediapipe.tasks.python import BaseOptions, vision  # noqa: PLC0415
+
+        self._mp = mediapipe
+        mode = vision.RunningMode.IMAGE if static_image_mode else vision.RunningMode.VIDEO
+        options = vision.PoseLandmarkerOptions(
+            base_options=BaseOptions(model_asset_buffer=pose_task_bundle()),
+            running_mode=mode,
+            num_poses=max_people,
+            min_pose_detection_confidence=min_detection_confidence,
+            min_pose_presence_confidence=min_detection_confidence,
+            min_tracking_confidence=min_tracking_confidence,
+            output_segmentation_masks=segmentation,
+        )
+        self._video = not static_image_mode
+        self._landmarker = vision.PoseLandmarker.create_from_options(options)
+        self._stamp_ms = 0
+
+    def detect(self, rgb: npt.NDArray[np.uint8]) -> Any:
+        image = self._mp.Image(image_format=self._mp.ImageFormat.SRGB, data=rgb)
+        if not self._video:
+            return self._landmarker.detect(image)
+        self._stamp_ms += self._FRAME_MS
+        return self._landmarker.detect_for_video(image, self._stamp_ms)
+
+    def close(self) -> None:
+        self._landmarker.close()
+
+
 class BlazePoseTracker(_Graph):
     """BlazePose on one camera's RGB stream (one instance per sensor: in video mode it
     tracks the person from frame to frame and only re-runs its detector when it loses them).
@@ -108,6 +205,9 @@ class BlazePoseTracker(_Graph):
         min_tracking_confidence: below this landmark confidence the detector runs again.
         static_image_mode: True for unrelated photographs (detector on every image).
         segmentation: also return the person's mask (:attr:`Landmarks.body_mask`).
+        max_people: the most people found per image (>= 1). 1: the legacy graph, as
+            always; more: mediapipe's PoseLandmarker with ``num_poses = max_people``
+            (:meth:`all_landmarks`).
 
     Raises:
         TrackerUnavailableError: mediapipe is not installed (the message says how to install it).
@@ -122,7 +222,10 @@ class BlazePoseTracker(_Graph):
         *,
         static_image_mode: bool = False,
         segmentation: bool = False,
+        max_people: int = 1,
     ) -> None:
+        if not isinstance(max_people, int) or isinstance(max_people, bool) or max_people < 1:
+            raise ValueError(f"max_people: expected an integer >= 1, got {max_people!r}")
         if model_complexity != SUPPORTED_MODEL_COMPLEXITY:
             raise ValueError(
                 f"model_complexity: expected {SUPPORTED_MODEL_COMPLEXITY} (the only pose "
@@ -136,6 +239,17 @@ class BlazePoseTracker(_Graph):
                 raise ValueError(f"{name}: expected a number in [0, 1], got {value!r}")
         pose = _pose_module()
         self._segmentation = segmentation
+        self.max_people = max_people
+        if max_people > 1:
+            self._graph = _PoseLandmarkerGraph(
+                max_people,
+                min_detection_confidence,
+                min_tracking_confidence,
+                static_image_mode=static_image_mode,
+                segmentation=segmentation,
+            )
+            log.debug("BlazePose PoseLandmarker ready (up to %d people)", max_people)
+            return
         self._graph = pose.Pose(
             static_image_mode=static_image_mode,
             model_complexity=model_complexity,
@@ -148,15 +262,61 @@ class BlazePoseTracker(_Graph):
     def landmarks(self, rgb: npt.NDArray[np.uint8]) -> Landmarks | None:
         """The landmarks of the most prominent person in an (H, W, 3) uint8 RGB image, or
         None when there is nobody."""
+        if self.max_people > 1:
+            found = self.all_landmarks(rgb)
+            return found[0] if found else None
         check_rgb_image(rgb)
         result = self._process(rgb)
         if result.pose_landmarks is None:
             return None
         return _to_landmarks(result, rgb.shape[1], rgb.shape[0], self._segmentation)
 
+    def all_landmarks(self, rgb: npt.NDArray[np.uint8]) -> list[Landmarks]:
+        """The landmarks of up to ``max_people`` people (B <= max_people) in an (H, W, 3)
+        uint8 RGB image, in mediapipe's order ([] for nobody; with ``max_people`` 1 the one
+        :meth:`landmarks` finds)."""
+        if self.max_people == 1:
+            one = self.landmarks(rgb)
+            return [] if one is None else [one]
+        check_rgb_image(rgb)
+        graph: _PoseLandmarkerGraph = self._graph
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*GetPrototype", category=UserWarning)
+            result = graph.detect(np.ascontiguousarray(rgb))
+        height, width = rgb.shape[:2]
+        masks = result.segmentation_masks or []
+        out = []
+        for b, points in enumerate(result.pose_landmarks):
+            world = result.pose_world_landmarks[b] if b < len(result.pose_world_landmarks) else None
+            mask = None
+            if self._segmentation and b < len(masks):
+                mask = masks[b].numpy_view() >= SEGMENTATION_THRESHOLD
+            out.append(_landmarks_of(points, world, width, height, mask))
+        return out
+
 
 def _to_landmarks(result: Any, width_px: int, height_px: int, segmentation: bool) -> Landmarks:
-    points = result.pose_landmarks.landmark
+    world = result.pose_world_landmarks
+    mask = None
+    if segmentation and result.segmentation_mask is not None:
+        mask = np.asarray(result.segmentation_mask) >= SEGMENTATION_THRESHOLD
+    return _landmarks_of(
+        result.pose_landmarks.landmark,
+        None if world is None else world.landmark,
+        width_px,
+        height_px,
+        mask,
+    )
+
+
+def _landmarks_of(
+    points: Any,
+    world_points: Any,
+    width_px: int,
+    height_px: int,
+    mask: npt.NDArray[np.bool_] | None,
+) -> Landmarks:
+    """One person's (L,) landmarks (legacy or tasks API objects: both have x y z visibility)."""
     if len(points) != NUM_LANDMARKS:
         raise RuntimeError(f"BlazePose returned {len(points)} landmarks, expected {NUM_LANDMARKS}")
     raw = np.array([(p.x, p.y, p.z, p.visibility) for p in points], dtype=np.float64)
@@ -164,13 +324,8 @@ def _to_landmarks(result: Any, width_px: int, height_px: int, segmentation: bool
     # centres are at integers.
     uv = raw[:, :2] * np.array([width_px, height_px]) - 0.5
     world = None
-    if result.pose_world_landmarks is not None:
-        world = np.array(
-            [(p.x, p.y, p.z) for p in result.pose_world_landmarks.landmark], dtype=np.float64
-        )
-    mask = None
-    if segmentation and result.segmentation_mask is not None:
-        mask = np.asarray(result.segmentation_mask) >= SEGMENTATION_THRESHOLD
+    if world_points is not None:
+        world = np.array([(p.x, p.y, p.z) for p in world_points], dtype=np.float64)
     return Landmarks(uv, raw[:, 3], raw[:, 2], world_m=world, body_mask=mask)
 
 

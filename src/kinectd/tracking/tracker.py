@@ -13,7 +13,11 @@ grid (the calibration's two intrinsics equal and ``rgb_from_depth`` the identity
 :meth:`SensorCalibration.registered`) is used as it is. Joints come out in the calibration's
 sensor frame (its depth camera's), like a FrameMessage's.
 
-Shapes: J = 20 joints, L = 33 landmarks, H x W pixels.
+Several people: a source with ``max_people`` > 1 and ``all_landmarks`` (BlazePose's
+PoseLandmarker) gives every person it found; each is lifted alike and becomes a body, its id
+kept from frame to frame by :class:`BodyIds` (the nearest torso in the image).
+
+Shapes: J = 20 joints, L = 33 landmarks, B bodies, H x W pixels.
 """
 
 from __future__ import annotations
@@ -24,9 +28,11 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
+from scipy.optimize import linear_sum_assignment
 
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.registration import DepthRegistration
+from kinectd.protocol.messages import TrackedBody
 from kinectd.skeleton.states import TrackingState
 from kinectd.skeleton.topology import KINECT_V1
 from kinectd.tracking.landmarks import (
@@ -43,12 +49,62 @@ FloatArray = npt.NDArray[np.float64]
 StateArray = npt.NDArray[np.uint8]
 
 _TRUNK = tuple(KINECT_V1.index(j) for j in ("HipCenter", "Spine", "ShoulderCenter"))
+_TORSO_LANDMARKS = (11, 12, 23, 24)  # BlazePose's shoulders and hips
+MAX_JUMP_PX = 100.0
+"""How far (px) a torso may move between two tracked frames and keep its body id."""
 
 
 class LandmarkSource(Protocol):
     """Anything that finds BlazePose's 33 landmarks in an (H, W, 3) uint8 RGB image."""
 
     def landmarks(self, rgb: npt.NDArray[np.uint8]) -> Landmarks | None: ...
+
+
+class MultiLandmarkSource(LandmarkSource, Protocol):
+    """A source finding up to ``max_people`` people (BlazePose with ``max_people`` > 1)."""
+
+    max_people: int
+
+    def all_landmarks(self, rgb: npt.NDArray[np.uint8]) -> list[Landmarks]: ...
+
+
+def torso_px(found: Landmarks) -> FloatArray:
+    """(2,) the mean pixel of a person's shoulders and hips (the steadiest landmarks)."""
+    return np.asarray(found.uv_px[list(_TORSO_LANDMARKS)].mean(axis=0), dtype=np.float64)
+
+
+class BodyIds:
+    """Body ids kept stable across frames: each frame's torsos are matched to the previous
+    frame's (Hungarian, on image distance, no farther than ``max_jump_px``); a torso left
+    unmatched is a new person and gets the next unused id (ids are never reused, so a
+    reader never mistakes a newcomer for someone who left)."""
+
+    def __init__(self, *, max_jump_px: float = MAX_JUMP_PX) -> None:
+        self._max_jump_px = max_jump_px
+        self._last: dict[int, FloatArray] = {}
+        self._next = 0
+
+    def assign(self, torsos_px: FloatArray) -> list[int]:
+        """The ids of (B, 2) torso pixels, in their order."""
+        torsos = np.asarray(torsos_px, dtype=np.float64).reshape(-1, 2)
+        ids: list[int | None] = [None] * len(torsos)
+        previous = list(self._last.items())
+        if previous and len(torsos):
+            centres = np.stack([c for _, c in previous])
+            cost = np.linalg.norm(torsos[:, None, :] - centres[None, :, :], axis=2)
+            # A NaN torso (landmarks off the image) matches nobody.
+            cost = np.where(np.isfinite(cost), cost, np.inf)
+            rows, cols = linear_sum_assignment(np.minimum(cost, 1e9))
+            for r, c in zip(rows, cols, strict=True):
+                if cost[r, c] <= self._max_jump_px:
+                    ids[r] = previous[c][0]
+        out = []
+        for known in ids:
+            if known is None:
+                known, self._next = self._next, self._next + 1  # noqa: PLW2901 (a new person)
+            out.append(known)
+        self._last = {b: torsos[i] for i, b in enumerate(out) if np.isfinite(torsos[i]).all()}
+        return out
 
 
 @dataclass(frozen=True)
@@ -65,6 +121,9 @@ class RgbdSkeleton:
         landmarks: the landmark source's output, None when it found nobody.
         landmarks_s: seconds spent in the landmark source.
         lifting_s: seconds spent registering depth, mapping and lifting.
+        body_id: the id of the body above (0 with one person; :class:`BodyIds` otherwise:
+            the lowest id among the valid bodies).
+        other_bodies: the further valid bodies (B - 1, ids rising), with ``max_people`` > 1.
     """
 
     joints_m: FloatArray
@@ -74,6 +133,8 @@ class RgbdSkeleton:
     landmarks: Landmarks | None
     landmarks_s: float
     lifting_s: float
+    body_id: int = 0
+    other_bodies: tuple[TrackedBody, ...] = ()
 
 
 def _is_registered(calibration: SensorCalibration) -> bool:
@@ -120,6 +181,7 @@ class SkeletonFromRgbd:
             if _is_registered(calibration)
             else DepthRegistration(calibration.depth, calibration.rgb, calibration.rgb_from_depth)
         )
+        self._ids = BodyIds()
 
     def process(
         self,
@@ -141,12 +203,70 @@ class SkeletonFromRgbd:
                 f"rgb: expected shape {(rgb_cam.height_px, rgb_cam.width_px, 3)} (the "
                 f"calibration's RGB camera), got {rgb.shape}"
             )
+        if getattr(self.source, "max_people", 1) > 1:
+            return self._process_many(rgb, depth_mm, player_index)
         start_s = self._clock()
         found = self.source.landmarks(rgb)
         landmarks_done_s = self._clock()
         if found is None:
             return _nobody(found, landmarks_done_s - start_s, self._clock() - landmarks_done_s)
         depth_rgb, mask = self._register(depth_mm, player_index)
+        joints, states, uv, valid = self._lift(found, depth_rgb, mask)
+        return RgbdSkeleton(
+            joints,
+            states,
+            valid,
+            uv,
+            found,
+            landmarks_done_s - start_s,
+            self._clock() - landmarks_done_s,
+        )
+
+    def _process_many(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        depth_mm: npt.NDArray[np.uint16],
+        player_index: npt.NDArray[np.uint8] | None,
+    ) -> RgbdSkeleton:
+        """Every person the source finds: one body each, ids from :class:`BodyIds`."""
+        source: MultiLandmarkSource = self.source  # type: ignore[assignment]
+        start_s = self._clock()
+        people = source.all_landmarks(rgb)
+        landmarks_done_s = self._clock()
+        ids = self._ids.assign(np.array([torso_px(p) for p in people]).reshape(-1, 2))
+        if not people:
+            return _nobody(None, landmarks_done_s - start_s, self._clock() - landmarks_done_s)
+        depth_rgb, mask = self._register(depth_mm, player_index)
+        lifted = sorted(
+            (body_id, found, self._lift(found, depth_rgb, mask))
+            for body_id, found in zip(ids, people, strict=True)
+        )
+        valid = [item for item in lifted if item[2][3]]
+        first_id, first, (joints, states, uv, ok) = (valid or lifted)[0]
+        others = tuple(
+            TrackedBody(b, j.astype(np.float32), s.astype(np.uint8))
+            for b, _, (j, s, _, _) in valid[1:]
+        )
+        return RgbdSkeleton(
+            joints,
+            states,
+            ok,
+            uv,
+            first,
+            landmarks_done_s - start_s,
+            self._clock() - landmarks_done_s,
+            body_id=first_id,
+            other_bodies=others,
+        )
+
+    def _lift(
+        self,
+        found: Landmarks,
+        depth_rgb: npt.NDArray[np.uint16],
+        mask: npt.NDArray[np.bool_] | None,
+    ) -> tuple[FloatArray, StateArray, FloatArray, bool]:
+        """One person's (J, 3) joints, (J,) states, (J, 2) pixels and whether it is valid."""
+        rgb_cam = self.calibration.rgb
         if mask is None and self._use_landmark_mask:
             mask = found.body_mask
         uv = joint_pixels(found.uv_px, MAPPING_WEIGHTS)
@@ -174,15 +294,7 @@ class SkeletonFromRgbd:
         if not valid:
             joints[:] = np.nan
             states[:] = TrackingState.NOT_TRACKED
-        return RgbdSkeleton(
-            joints,
-            states,
-            valid,
-            uv,
-            found,
-            landmarks_done_s - start_s,
-            self._clock() - landmarks_done_s,
-        )
+        return joints, states, uv, valid
 
     def _register(
         self, depth_mm: npt.NDArray[np.uint16], player_index: npt.NDArray[np.uint8] | None
