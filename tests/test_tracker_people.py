@@ -83,10 +83,8 @@ def test_two_people_keep_their_body_ids_over_frames() -> None:
         sides: dict[int, set[str]] = {}
         for frame in range(5):
             out = tracker.process(_two_people(8 * frame), depth)
-            bodies = [
-                (out.body_id, out.joints_m),
-                *((b.body_id, b.joints_m) for b in out.other_bodies),
-            ]
+            bodies: list[tuple[int, npt.NDArray[np.floating]]] = [(out.body_id, out.joints_m)]
+            bodies += [(b.body_id, b.joints_m) for b in out.other_bodies]
             assert out.skeleton_valid
             assert len(bodies) == 2, frame
             assert out.body_id < out.other_bodies[0].body_id  # the lowest id is the primary
