@@ -4,6 +4,7 @@ topic; what older writers sent still decodes, and a one-person reader keeps work
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import msgpack
 import numpy as np
@@ -151,3 +152,29 @@ def test_truth_of_several_actors_round_trips_and_one_actor_stays_as_it_was() -> 
     back = truth_from_envelope(decode(encode_message(many)))
     assert back.body_actor == {7: 0, 8: 2, 9: -1}
     np.testing.assert_array_equal(back.actors_world_m()[1:], others)
+
+
+def test_a_replayed_frames_further_bodies_reach_the_published_skeleton(tmp_path: Path) -> None:
+    # The live path: a recording replayed by a capture process (ReplayDriver -> DriverFrame
+    # -> driver_skeleton, what CaptureService publishes) keeps every body and its id.
+    from kinectd.drivers.base import Pacing
+    from kinectd.drivers.replay import ReplayDriver
+    from kinectd.recording.mcap_file import RecordingWriter
+    from kinectd.services.capture import driver_skeleton
+
+    path = tmp_path / "two.mcap"
+    frame = _frame(body_id=4, other_bodies=(_body(9, 0.7),))
+    with RecordingWriter(path) as writer:
+        writer.write(encode_frame(frame), frame.host_ts_ns)
+    driver = ReplayDriver(path, "k0", pacing=Pacing.FAST)
+    try:
+        delivered = driver.read(timeout_s=5.0)
+    finally:
+        driver.close()
+    assert delivered is not None
+    skeleton = driver_skeleton(delivered)
+    assert skeleton.body_id == 4
+    assert [b.body_id for b in skeleton.other_bodies] == [9]
+    np.testing.assert_array_equal(
+        skeleton.other_bodies[0].joints_m, np.full((20, 3), 0.7, dtype=np.float32)
+    )

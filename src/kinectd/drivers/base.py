@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from kinectd.errors import KinectdError
 from kinectd.fusion.types import FrameFeatures
+from kinectd.protocol.messages import TrackedBody
 
 
 class Pacing(Enum):
@@ -49,7 +50,9 @@ class DriverFrame:
     are None when the driver has no skeleton; ``depth_mm`` (H, W) uint16, ``rgb`` (H, W, 3)
     uint8, ``player_index`` (H, W) uint8 are None when absent. ``features``: what a replayed
     recording's frame carried (a compact recording has the features but not the images they
-    were computed from); None from a live sensor.
+    were computed from); None from a live sensor. ``body_id`` and ``other_bodies``: the
+    tracker's id of the body in ``joints_m`` and the further bodies it tracked (protocol 1.4;
+    a replayed recording's, NiTE's further users).
     """
 
     device_ts_us: int
@@ -61,6 +64,8 @@ class DriverFrame:
     skeleton_valid: bool = False
     player_index: npt.NDArray[np.uint8] | None = None
     features: FrameFeatures | None = None
+    body_id: int = 0
+    other_bodies: tuple[TrackedBody, ...] = ()
 
 
 class Driver(Protocol):

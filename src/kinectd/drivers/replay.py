@@ -66,6 +66,8 @@ def driver_frame(msg: FrameMessage) -> DriverFrame:
         skeleton_valid=msg.skeleton_valid,
         player_index=msg.player_index,
         features=msg.features,
+        body_id=msg.body_id,
+        other_bodies=msg.other_bodies,
     )
 
 

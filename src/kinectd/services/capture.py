@@ -278,7 +278,14 @@ def driver_skeleton(frame: DriverFrame) -> FrameSkeleton:
         return no_skeleton(SKELETON_DRIVER)
     j = KINECT_V1.num_joints
     states = frame.states if frame.states is not None else np.zeros(j, dtype=np.uint8)
-    return FrameSkeleton(frame.joints_m, states, frame.skeleton_valid, SKELETON_DRIVER)
+    return FrameSkeleton(
+        frame.joints_m,
+        states,
+        frame.skeleton_valid,
+        SKELETON_DRIVER,
+        frame.body_id,
+        frame.other_bodies,
+    )
 
 
 def tracked_skeleton(skeleton: RgbdSkeleton) -> FrameSkeleton:
@@ -323,7 +330,15 @@ def register_frame(
     joints = frame.joints_m
     if joints is not None:
         joints = transform_points(calibration.rgb_from_depth, joints).astype(np.float32)
-    return dataclasses.replace(frame, depth_mm=depth, player_index=players, joints_m=joints)
+    others = tuple(
+        dataclasses.replace(
+            b, joints_m=transform_points(calibration.rgb_from_depth, b.joints_m).astype(np.float32)
+        )
+        for b in frame.other_bodies
+    )
+    return dataclasses.replace(
+        frame, depth_mm=depth, player_index=players, joints_m=joints, other_bodies=others
+    )
 
 
 class CaptureService:
