@@ -4,7 +4,9 @@ initialize before UserTracker; skeleton tracking started only for a user NiTE re
 a frame released before the next is read; the tracker closed before unload.
 
 User 1 appears in the first frame (state NEW), is tracked from the second frame on once
-tracking was started, with the joints of ``POSE_MM`` (NiTE order, OpenNI world mm).
+tracking was started, with the joints of ``POSE_MM`` (NiTE order, OpenNI world mm). With
+``SECOND_USER`` set, user 2 (``POSE_MM`` moved 1 m along +x) appears in the second frame and
+is tracked from the third, listed before user 1 (NiTE gives no order).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ POSE_MM = [
     (110.0, -950.0, 2050.0),  # RIGHT_FOOT
 ]
 CONFIDENCE = [1.0] * 14 + [0.0]  # the right foot is a guess
+SECOND_USER = False
 
 
 class CallOrderError(AssertionError):
@@ -104,13 +107,21 @@ class UserTracker:
         if self._last is not None and not self._last.closed:
             raise CallOrderError("read_frame before the previous frame was released")
         self._frames += 1
-        tracked = 1 in self._tracking and self._frames > 1
-        joints = [_Joint(_P(*p), c) for p, c in zip(POSE_MM, CONFIDENCE, strict=True)]
-        state = 3 if self._frames == 1 else 1  # NEW, then VISIBLE
-        user = _User(1, state, _Skeleton(2 if tracked else 0, joints))
-        self._reported.add(1)
-        self._last = _Frame(self, [user])
+        users = [self._user(1, first_frame=1, shift_mm=0.0)]
+        if SECOND_USER and self._frames >= 2:
+            users.insert(0, self._user(2, first_frame=2, shift_mm=1000.0))
+        self._last = _Frame(self, users)
         return self._last
+
+    def _user(self, user_id: int, first_frame: int, shift_mm: float) -> _User:
+        tracked = user_id in self._tracking and self._frames > first_frame
+        joints = [
+            _Joint(_P(p[0] + shift_mm, p[1], p[2]), c)
+            for p, c in zip(POSE_MM, CONFIDENCE, strict=True)
+        ]
+        state = 3 if self._frames == first_frame else 1  # NEW, then VISIBLE
+        self._reported.add(user_id)
+        return _User(user_id, state, _Skeleton(2 if tracked else 0, joints))
 
     def start_skeleton_tracking(self, userid: int) -> None:
         calls.append(f"start_skeleton_tracking({userid})")

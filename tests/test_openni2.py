@@ -143,6 +143,52 @@ def test_nite_skeletons_through_a_call_order_enforcing_fake_at_the_binding_seam(
     assert states[j["HipCenter"]] == 1  # synthesised from the hips: capped at INFERRED
 
 
+NITE_TWO_USERS = """
+import json, os, sys
+sys.path.insert(0, sys.argv[1])
+import fakenite
+fakenite.SECOND_USER = True
+from kinectd.drivers.openni2 import OpenNI2Driver
+from kinectd.drivers.base import DriverError
+try:
+    driver = OpenNI2Driver(b"Dummy", nite_dir="/opt/NiTE2", nite=fakenite)
+except DriverError as exc:
+    print(json.dumps({"skip": str(exc)}), flush=True); os._exit(0)
+frames = [driver.read(timeout_s=2.0) for _ in range(3)]
+driver.close()
+out = {
+    "body_ids": [[f.body_id] + [b.body_id for b in f.other_bodies] for f in frames],
+    "primary_head": frames[-1].joints_m[3].tolist(),
+    "other_head": frames[-1].other_bodies[0].joints_m[3].tolist(),
+    "calls": fakenite.calls,
+}
+print(json.dumps(out), flush=True)
+os._exit(0)
+"""
+
+
+def test_every_nite_user_is_a_body_with_its_id_through_the_fake_at_the_binding_seam() -> None:
+    tests_dir = str(Path(__file__).resolve().parent)
+    proc = subprocess.run(
+        [sys.executable, "-c", NITE_TWO_USERS, tests_dir],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    report: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    if "skip" in report:
+        pytest.skip(f"OpenNI2 not installed here: {report['skip']}")
+    # Frame 1: nobody tracked (body 0 placeholder); frame 2: user 1; frame 3: users 1 and 2,
+    # the lowest id primary although NiTE listed user 2 first.
+    assert report["body_ids"] == [[0], [1], [1, 2]]
+    assert "start_skeleton_tracking(2)" in report["calls"]
+    np.testing.assert_allclose(report["primary_head"], [0.0, 0.6, 2.0], atol=1e-6)
+    # OpenNI world +x (image right) is the Kinect skeleton's -x.
+    np.testing.assert_allclose(report["other_head"], [-1.0, 0.6, 2.0], atol=1e-6)
+
+
 def test_the_fake_nite_rejects_calls_out_of_order() -> None:
     import fakenite
 

@@ -28,6 +28,7 @@ import numpy.typing as npt
 from openni import nite2, openni2
 
 from kinectd.drivers.base import Capabilities, DriverError, DriverFrame
+from kinectd.protocol.messages import TrackedBody
 from kinectd.skeleton.mapping import mapping_to_kinect_v1, nite_confidence_to_state, to_kinect_v1
 from kinectd.skeleton.topologies import NITE
 
@@ -71,19 +72,22 @@ class NiteSkeletons:
             raise DriverError(f"NiTE2 in {nite_dir!r}: {exc}") from exc
         self._mapping = mapping_to_kinect_v1(NITE)
 
-    def read(self) -> tuple[npt.NDArray[np.float32] | None, npt.NDArray[np.uint8] | None]:
-        """Kinect v1 joints (20, 3) m and states (20,) of the first tracked user, or Nones."""
+    def read(self) -> tuple[TrackedBody, ...]:
+        """Every tracked user as a body (NiTE's user id; Kinect v1 joints (20, 3) m and
+        states (20,)), by id; none when nobody is tracked."""
         frame = self._tracker.read_frame()
         try:
             for user in frame.users:
                 if user.state == _NITE_USER_NEW:
                     self._tracker.start_skeleton_tracking(user.id)
-            for user in frame.users:
-                if user.skeleton.state == _NITE_SKELETON_TRACKED:
-                    return self._joints(user.skeleton)
+            bodies = [
+                TrackedBody(int(user.id), *self._joints(user.skeleton))
+                for user in frame.users
+                if user.skeleton.state == _NITE_SKELETON_TRACKED
+            ]
         finally:
             frame.close()  # NiTE keeps a frame until it is released
-        return None, None
+        return tuple(sorted(bodies, key=lambda b: b.body_id))
 
     def _joints(self, skeleton: Any) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8]]:
         pos = np.array([[-j.position.x, j.position.y, j.position.z] for j in skeleton.joints[:15]])
@@ -140,15 +144,19 @@ class OpenNI2Driver:
                     self._latest_rgb = _rgb(self._color.read_frame())
                     continue
                 frame = self._depth.read_frame()
-                joints, states = self._skeletons.read() if self._skeletons else (None, None)
+                bodies = self._skeletons.read() if self._skeletons else ()
+                # The lowest user id is the primary body (what a one-person fusion fuses).
+                primary = bodies[0] if bodies else None
                 return DriverFrame(
                     device_ts_us=int(frame.timestamp) % _WRAP,
                     frame_index=int(frame.frameIndex),
                     depth_mm=_depth_mm(frame),
                     rgb=self._latest_rgb,
-                    joints_m=joints,
-                    states=states,
-                    skeleton_valid=joints is not None,
+                    joints_m=None if primary is None else primary.joints_m,
+                    states=None if primary is None else primary.states,
+                    skeleton_valid=primary is not None,
+                    body_id=0 if primary is None else primary.body_id,
+                    other_bodies=bodies[1:],
                 )
         except openni2.OpenNIError as exc:
             raise DriverError(f"OpenNI2: {exc}") from exc
