@@ -7,13 +7,16 @@ Randomized takes (seeded), 4 sensors on a ring at a random angle, no RGB (geomet
   same place with the same rig, seed and motion, and fused as one person: the ratio of its
   per-person MPJPE with the other actor present to its MPJPE alone is the issue's "within
   1.2 x the single-actor result". ID switches over the take are counted.
-* ``cross``: one actor walks the built-in circle (radius ~1.5 m) around another doing
-  punches near the centre, so their paths cross in most views: ID switches per minute.
+* ``around``: one actor walks the built-in circle (radius 0.8 m) around another doing
+  punches near its centre, passing in front of them in every view: ID switches per minute.
+* ``cross``: two actors walk circles whose paths cross (centres 1.0-1.4 m apart, the second
+  turned by 180 deg): they pass each other 0.2-0.6 m apart twice a lap, the closest
+  encounters kinectd sees: ID switches per minute.
 
 Per take: MOTA, ID switches, each actor's MPJPE and coverage. Medians and worst cases over
 the takes; the machine's core count. Usage:
 
-    python bench/multiperson.py [--runs 6] [--seconds 6] [--only apart|cross]
+    python bench/multiperson.py [--runs 6] [--seconds 6] [--only apart|around|cross]
 """
 
 from __future__ import annotations
@@ -44,13 +47,19 @@ def _params(persons: PersonsMode) -> FusionParams:
 
 
 def _simulate(
-    out: Path, motions: list[str], offsets: list[tuple[float, float]], **rig: Any
+    out: Path,
+    motions: list[str],
+    offsets: list[tuple[float, float]],
+    *,
+    headings_deg: tuple[float, ...] = (),
+    **rig: Any,
 ) -> Path:
     request = SimulateRequest(
         motions[0],
         out,
         motions=tuple(motions),
         actor_offsets_m=tuple(offsets),
+        actor_headings_deg=headings_deg,
         with_rgb=False,
         **rig,
     )
@@ -107,21 +116,38 @@ def apart(folder: Path, run: int, seconds: float, rng: np.random.Generator) -> d
     }
 
 
-def cross(folder: Path, run: int, seconds: float, rng: np.random.Generator) -> dict[str, Any]:
-    centre = (float(rng.uniform(-0.3, 0.3)), float(rng.uniform(-0.3, 0.3)))
-    rig = {
+def _switch_rig(rng: np.random.Generator, seconds: float) -> dict[str, Any]:
+    return {
         "seconds": seconds,
         "sensors": 4,
         "seed": int(rng.integers(1 << 30)),
         "rig_rotation_deg": float(rng.uniform(0, 360)),
         "rig_radius_m": 3.5,
     }
+
+
+def around(folder: Path, run: int, seconds: float, rng: np.random.Generator) -> dict[str, Any]:
+    centre = (float(rng.uniform(-0.3, 0.3)), float(rng.uniform(-0.3, 0.3)))
+    motions = ["builtin:walk_circle", "builtin:punches"]
+    rig = _switch_rig(rng, seconds)
+    return _switches(
+        _simulate(folder / f"around{run}.mcap", motions, [(0.0, 0.0), centre], **rig), seconds
+    )
+
+
+def cross(folder: Path, run: int, seconds: float, rng: np.random.Generator) -> dict[str, Any]:
+    gap = float(rng.uniform(1.0, 1.4))
     rec = _simulate(
         folder / f"cross{run}.mcap",
-        ["builtin:walk_circle", "builtin:punches"],
-        [(0.0, 0.0), centre],
-        **rig,
+        ["builtin:walk_circle", "builtin:walk_circle"],
+        [(-gap / 2, 0.0), (gap / 2, 0.0)],
+        headings_deg=(0.0, 180.0),
+        **_switch_rig(rng, seconds),
     )
+    return _switches(rec, seconds)
+
+
+def _switches(rec: Path, seconds: float) -> dict[str, Any]:
     report = _fuse_report(rec, PersonsMode.MANY)
     return {
         "id_switches": report["id_switches"],
@@ -161,8 +187,8 @@ def print_apart(rows: list[dict[str, Any]]) -> None:
     print(f"ratio median / worst: {_stats(ratios)}; ID switches: {_stats(switches)}")
 
 
-def print_cross(rows: list[dict[str, Any]]) -> None:
-    print("\ncross: | take | ID switches | per minute | MOTA | MPJPE per actor, mm | covered |")
+def print_switches(name: str, rows: list[dict[str, Any]]) -> None:
+    print(f"\n{name}: | take | ID switches | per minute | MOTA | MPJPE per actor, mm | covered |")
     for r, row in enumerate(rows):
         print(
             f"| {r} | {row['id_switches']} | {row['per_min']:.1f} | {row['mota']:.3f} "
@@ -175,7 +201,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=6)
     p.add_argument("--seconds", type=float, default=6.0)
-    p.add_argument("--only", choices=["apart", "cross"], default=None)
+    p.add_argument("--only", choices=["apart", "around", "cross"], default=None)
     args = p.parse_args()
     print(f"machine: {os.cpu_count()} cores; {args.runs} takes per scenario of {args.seconds:g} s")
     rng = np.random.default_rng(18)
@@ -183,8 +209,10 @@ def main() -> int:
         folder = Path(tmp)
         if args.only in (None, "apart"):
             print_apart([apart(folder, r, args.seconds, rng) for r in range(args.runs)])
-        if args.only in (None, "cross"):
-            print_cross([cross(folder, r, args.seconds, rng) for r in range(args.runs)])
+        for name, scenario in (("around", around), ("cross", cross)):
+            if args.only in (None, name):
+                rows = [scenario(folder, r, args.seconds, rng) for r in range(args.runs)]
+                print_switches(name, rows)
     return 0
 
 
