@@ -86,7 +86,7 @@ def apart(folder: Path, run: int, seconds: float, rng: np.random.Generator) -> d
     half = 0.5 * distance * np.array([np.cos(angle), np.sin(angle)])
     offsets = [(float(half[0]), float(half[1])), (float(-half[0]), float(-half[1]))]
     motions = [str(rng.choice(IN_PLACE)), str(rng.choice(IN_PLACE))]
-    rig = {
+    rig: dict[str, Any] = {
         "seconds": seconds,
         "sensors": 4,
         "seed": int(rng.integers(1 << 30)),
