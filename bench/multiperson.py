@@ -13,10 +13,15 @@ Randomized takes (seeded), 4 sensors on a ring at a random angle, no RGB (geomet
   turned by 180 deg): they pass each other 0.2-0.6 m apart twice a lap, the closest
   encounters kinectd sees: ID switches per minute.
 
+* ``live`` (``--live``): three actors in place, 6 sensors replayed by ``kinectd run`` with
+  ``[fusion] persons = "many"`` (capture processes, fusion worker, this subscriber): the
+  skeletons per second of each person, against the issue's 29, and the pipeline's CPU.
+
 Per take: MOTA, ID switches, each actor's MPJPE and coverage. Medians and worst cases over
 the takes; the machine's core count. Usage:
 
     python bench/multiperson.py [--runs 6] [--seconds 6] [--only apart|around|cross]
+    python bench/multiperson.py --live [--live-seconds 20]
 """
 
 from __future__ import annotations
@@ -24,18 +29,28 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import signal
+import subprocess
 import sys
 import tempfile
+import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from kinectd.config import Config
+from kinectd.client import Subscriber
+from kinectd.config import Config, ring_sensors
+from kinectd.config_dump import dump_config
 from kinectd.fusion.params import FacingDetector, FusionParams, PersonsMode
 from kinectd.offline.evaluate import evaluate
 from kinectd.offline.fuse import FuseRequest, run_fuse
-from kinectd.offline.simulate import SimulateRequest, run_simulate
+from kinectd.offline.simulate import SimulateRequest, run_simulate, split_paths
+from kinectd.recording.mcap_file import Compression
+from kinectd.services.run import replaying
+from kinectd.sim.rig import sensor_names
+from kinectd.transport import Transport
 
 IN_PLACE = ("builtin:punches", "builtin:turn_in_place")
 
@@ -165,6 +180,59 @@ def _stats(values: list[float]) -> str:
     return f"{np.median(v):.2f} / {v.max():.2f}"
 
 
+def live(folder: Path, take_s: float, window_s: float) -> dict[str, Any]:
+    """Three actors, 6 replayed sensors, the live pipeline: skeletons/s per person, CPU."""
+    from pipeline import WARM_UP_S, _cpu_s, _tree  # noqa: PLC0415 (bench/pipeline.py)
+
+    names = sensor_names(6)
+    take = folder / "live.mcap"
+    request = SimulateRequest(
+        "builtin:punches",
+        take,
+        motions=("builtin:punches", "builtin:turn_in_place", "builtin:punches"),
+        actor_offsets_m=((-1.0, 0.0), (1.0, 0.0), (0.0, 1.0)),
+        seconds=take_s,
+        sensors=6,
+        seed=3,
+        compression=Compression.NONE,
+        split_sensors=True,
+    )
+    run_simulate(request, Config())
+    base = dataclasses.replace(Config(), sensors=ring_sensors(6))
+    base = dataclasses.replace(base, fusion=_params(PersonsMode.MANY))
+    cfg = replaying(base, folder, split_paths(take, names))
+    config_path = folder / "live.toml"
+    config_path.write_text(dump_config(cfg))
+    run = subprocess.Popen(
+        [sys.executable, "-m", "kinectd", "run", "--config", str(config_path)],
+        stderr=(folder / "live.log").open("wb"),
+    )
+    transport = Transport()
+    counts: Counter[int | None] = Counter()
+    try:
+        sub = Subscriber(cfg.service.skeleton_endpoint, transport=transport)
+        deadline = time.monotonic() + 120.0
+        while sub.receive(timeout_s=0.1) is None:
+            if time.monotonic() > deadline or run.poll() is not None:
+                raise RuntimeError("no skeleton within 120 s (see live.log)")
+        warm = time.monotonic() + WARM_UP_S
+        while time.monotonic() < warm:
+            sub.receive(timeout_s=0.1)
+        pids = _tree(run.pid)
+        cpu0, t0 = _cpu_s(pids), time.monotonic()
+        while time.monotonic() < t0 + window_s:
+            message = sub.receive(timeout_s=0.1)
+            if message is not None:
+                counts[message.person_id] += 1
+        elapsed = time.monotonic() - t0
+        cores = (_cpu_s(pids) - cpu0) / elapsed
+    finally:
+        transport.close()
+        run.send_signal(signal.SIGTERM)
+        run.wait(timeout=30)
+    return {"per_person_per_s": {k: v / elapsed for k, v in sorted(counts.items())}, "cores": cores}
+
+
 def _join(values: list[float], fmt: str) -> str:
     return ", ".join(format(x, fmt) for x in values)
 
@@ -202,7 +270,18 @@ def main() -> int:
     p.add_argument("--runs", type=int, default=6)
     p.add_argument("--seconds", type=float, default=6.0)
     p.add_argument("--only", choices=["apart", "around", "cross"], default=None)
+    p.add_argument("--live", action="store_true", help="only the live-pipeline scenario")
+    p.add_argument("--live-seconds", type=float, default=20.0, help="the live window")
     args = p.parse_args()
+    if args.live:
+        with tempfile.TemporaryDirectory() as tmp:
+            result = live(Path(tmp), args.seconds, args.live_seconds)
+        rates = ", ".join(f"person {k}: {v:.1f}/s" for k, v in result["per_person_per_s"].items())
+        print(
+            f"{os.cpu_count()} cores; live, 3 actors, 6 sensors: {rates}; "
+            f"{result['cores']:.2f} cores"
+        )
+        return 0
     print(f"machine: {os.cpu_count()} cores; {args.runs} takes per scenario of {args.seconds:g} s")
     rng = np.random.default_rng(18)
     with tempfile.TemporaryDirectory() as tmp:
