@@ -43,6 +43,8 @@ def _frames(k: int, rig_poses: list[FloatArray], rng: np.random.Generator) -> li
             )
             for a in ((1, 0) if c % 2 else (0, 1))
         ]
+        if c == 3:
+            bodies = [b for b in bodies if b.body_id == 5 * c]  # k3 sees only the first person
         out.append(
             FrameMessage(
                 sensor=name,
@@ -55,7 +57,7 @@ def _frames(k: int, rig_poses: list[FloatArray], rng: np.random.Generator) -> li
                 states=bodies[0].states,
                 calibration=SensorCalibration(world_from_sensor=world_from),
                 body_id=bodies[0].body_id,
-                other_bodies=(bodies[1],),
+                other_bodies=tuple(bodies[1:]),
             )
         )
     return out
@@ -82,12 +84,19 @@ def test_two_people_go_out_as_two_persons_with_their_events(
     assert rig.service.sets_fused == SETS
     persons_of_set: dict[int, set[int]] = defaultdict(set)
     x_of_person: dict[int, list[float]] = defaultdict(list)
+    fused_of_person: dict[int, set[int]] = defaultdict(set)
     while (m := rig.skeletons.receive(timeout_s=0.5)) is not None:
         assert m.person_id is not None
+        # Every message decoded (the subscriber drops bad ones): its stage stamps are its
+        # own captures', one per fused entry, also for the person k3 does not see.
+        assert m.stages is not None
+        assert len(m.stages.frames) == len(m.fused)
+        fused_of_person[m.person_id].add(len(m.fused))
         persons_of_set[m.seq].add(m.person_id)
         x_of_person[m.person_id].append(float(np.nanmean(m.skeleton.positions_m[:, 0])))
     # Confirmed after 3 sets, then both persons in every set, each on its own side.
     assert all(persons_of_set[k] == {1, 2} for k in range(3, SETS)), persons_of_set
+    assert sorted(fused_of_person.values(), key=min) == [{3}, {4}]
     sides = {pid: np.sign(np.median(xs)) for pid, xs in x_of_person.items()}
     assert sorted(sides.values()) == [-1.0, 1.0]
     assert all(np.sign(x) == sides[pid] for pid, xs in x_of_person.items() for x in xs)

@@ -437,12 +437,16 @@ class FusionService:
         self._fuse_cost.add(now_ns - started_ns)
         latency_ns = max(self._sync_now_ns(now_ns) - newest_ns, 0)
         stages = self._skeleton_stages(frames, started_ns, now_ns)
-        by_sensor = {f.sensor: f for f in frames}
+        index = {f.sensor: i for i, f in enumerate(frames)}
         for person in step.skeletons:
+            mine = [index[s] for s in person.sensors]
             fused = tuple(
                 FusedFrame(f.sensor, f.seq, f.host_ts_ns, f.frame_index, f.device_ts_us)
-                for f in (by_sensor[s] for s in person.sensors)
+                for f in (frames[i] for i in mine)
             )
+            # The stage stamps of the captures this person's skeleton was made from, in the
+            # order of its fused list (a subscriber checks they match one to one).
+            own = replace(stages, frames=tuple(stages.frames[i] for i in mine))
             message = SkeletonMessage(
                 "unified",
                 self._seq,
@@ -450,7 +454,7 @@ class FusionService:
                 latency_ns,
                 fused,
                 person.skeleton,
-                stages,
+                own,
                 person_id=person.person_id,
             )
             self._outbox.send(encode_skeleton(message))
