@@ -592,7 +592,6 @@ def _fusers(cfg: Config, config_path: Path | None) -> tuple[Fuser, PersonsFusion
     fuser per person, made alike); TrackerUnavailableError without the face detector."""
     from kinectd.fusion.fuser import Fuser
     from kinectd.fusion.params import PersonsMode
-    from kinectd.persons.fusion import PersonsFusion
     from kinectd.profile import load_actor_profile, resolve_profile_path
     from kinectd.services.face_detectors import build_face_detector
 
@@ -603,8 +602,11 @@ def _fusers(cfg: Config, config_path: Path | None) -> tuple[Fuser, PersonsFusion
     def make() -> Fuser:
         return Fuser(cfg.fusion, face_detector=detector, actor_profile_m=profile)
 
-    persons = PersonsFusion(make) if cfg.fusion.persons is PersonsMode.MANY else None
-    return make(), persons
+    if cfg.fusion.persons is not PersonsMode.MANY:
+        return make(), None
+    from kinectd.persons.fusion import PersonsFusion  # scipy: only for several persons
+
+    return make(), PersonsFusion(make)
 
 
 @_exits_on_bind_error(lambda args: "fusion")

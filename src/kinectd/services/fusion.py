@@ -22,7 +22,7 @@ import logging
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -33,8 +33,6 @@ from kinectd.fusion.fuser import Fuser
 from kinectd.fusion.params import FusionParams, Weights, needs_depth_images
 from kinectd.fusion.rig_checks import pose_warnings
 from kinectd.fusion.types import SkeletonFlag, UnifiedSkeleton
-from kinectd.persons.fusion import PersonsFusion, capture_from_frame
-from kinectd.persons.tracks import EventKind
 from kinectd.protocol.codec import ProtocolError, decode, encode
 from kinectd.protocol.images import DEPTH_PREFIX, image_from_envelope
 from kinectd.protocol.joining import FrameJoiner
@@ -68,6 +66,11 @@ from kinectd.sync.offsets import ArrivalOffsetTracker
 from kinectd.systemd import Notifier
 from kinectd.transport import Poller, Replier, Subscriber, XPublisher
 from kinectd.validation import ParamError
+
+if TYPE_CHECKING:
+    # Imported where used: the person association pulls in scipy.optimize (~0.35 s), which a
+    # one-person worker does not need at start-up (the captures' takes begin on a timer).
+    from kinectd.persons.fusion import PersonsFusion
 
 log = logging.getLogger(__name__)
 
@@ -424,6 +427,9 @@ class FusionService:
     ) -> None:
         """Several performers: one skeleton.unified per person seen, then the set's persons
         events (kinectd.persons.fusion)."""
+        from kinectd.persons.fusion import capture_from_frame  # noqa: PLC0415 (see the top)
+        from kinectd.persons.tracks import EventKind  # noqa: PLC0415
+
         captures = [
             capture_from_frame(f, frame_set.timestamps_ns[f.sensor] - f.host_ts_ns) for f in frames
         ]

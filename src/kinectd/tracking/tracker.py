@@ -28,7 +28,6 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linear_sum_assignment
 
 from kinectd.fusion.types import SensorCalibration
 from kinectd.geometry.registration import DepthRegistration
@@ -94,6 +93,10 @@ class BodyIds:
             cost = np.linalg.norm(torsos[:, None, :] - centres[None, :, :], axis=2)
             # A NaN torso (landmarks off the image) matches nobody.
             cost = np.where(np.isfinite(cost), cost, np.inf)
+            # Imported here: scipy.optimize costs a capture process ~0.35 s at start, and
+            # only a tracker of several people gets here.
+            from scipy.optimize import linear_sum_assignment  # noqa: PLC0415
+
             rows, cols = linear_sum_assignment(np.minimum(cost, 1e9))
             for r, c in zip(rows, cols, strict=True):
                 if cost[r, c] <= self._max_jump_px:
