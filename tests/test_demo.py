@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from kinectd.config import load_config
 from kinectd.recording.mcap_file import summarize
 
 # A live pipeline against the wall clock: not beside other tests (./dev test).
@@ -30,6 +31,12 @@ def test_demo_runs_the_live_pipeline_and_writes_a_report(tmp_path: Path) -> None
     assert len(live) >= 3, proc.stdout  # a live line every half second
     assert "skeletons/s" in live[-1]
     assert "latency p50" in live[-1]
+    # The endpoints and the commands to attach, as printed (issue 19).
+    config = load_config(out / "pipeline.toml")
+    skeletons, control = config.service.skeleton_endpoint, config.service.control_endpoint
+    assert f"    kinectd listen --endpoint {skeletons}\n" in proc.stdout
+    assert f"    kinectd ctl status --endpoint {control}\n" in proc.stdout
+    assert f"    node examples/node/subscriber.mjs --endpoint {skeletons}\n" in proc.stdout
     report = json.loads((out / "report.json").read_text())
     unified = report["methods"]["unified"]["mpjpe_m"]
     best = report["methods"]["best_single"]["mpjpe_m"]

@@ -188,6 +188,12 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         action="store_true",
         help="status: the raw JSON reply instead of the summary (other commands: always JSON)",
     )
+    ctl.add_argument(
+        "--timeout-s",
+        type=float,
+        default=5.0,
+        help="how long to wait for the reply (default 5)",
+    )
     _add_config(ctl)
 
     keys = sub.add_parser("keys", help="generate CURVE key pairs for [security]")
@@ -784,11 +790,16 @@ def _ctl(args: argparse.Namespace) -> int:
 
     from kinectd.client import ControlError, Controller
 
+    if not 0.0 < args.timeout_s <= 3600.0:
+        log.error(
+            "ctl --timeout-s %g: expected more than 0 and at most 3600 seconds", args.timeout_s
+        )
+        return 2
     cfg = _config(args.config)
     transport = _transport(cfg, args.config)
     try:
         controller = Controller(args.endpoint or cfg.service.control_endpoint, transport=transport)
-        reply = controller.command(" ".join(args.words))
+        reply = controller.command(" ".join(args.words), timeout_s=args.timeout_s)
     except ControlError as exc:
         log.error("%s", exc)
         return 1

@@ -115,7 +115,12 @@ class Controller(_Owned):
         none came within ``timeout_s`` or it says ``ok: false``)."""
         reply = self._socket.request(line.encode(), timeout_s)
         if reply is None:
-            raise ControlError(f"{self._endpoint}: no reply within {timeout_s} s to {line!r}")
+            raise ControlError(
+                f"{self._endpoint}: no reply within {timeout_s} s to {line!r}: is the fusion "
+                "worker running (kinectd run, or systemctl status kinectd-fusion), and is this "
+                "its [service] control_endpoint (--endpoint, --config)? A worker under heavy "
+                "load can also take longer (--timeout-s)"
+            )
         try:
             data: dict[str, Any] = json.loads(reply)
         except ValueError as exc:

@@ -141,6 +141,20 @@ def _input_recordings(request: DemoRequest, names: Sequence[str], out: TextIO) -
     return paths
 
 
+def attach_hint(cfg: Config, config_path: Path) -> str:
+    """Where the demo publishes and the commands that attach to it while it runs (its
+    sockets are private ipc paths, found otherwise only in OUT/pipeline.toml)."""
+    service = cfg.service
+    return (
+        f"  skeletons on {service.skeleton_endpoint}, control on {service.control_endpoint}\n"
+        "  attach while it runs:\n"
+        f"    kinectd listen --endpoint {service.skeleton_endpoint}\n"
+        f"    kinectd ctl status --endpoint {service.control_endpoint}\n"
+        f"    node examples/node/subscriber.mjs --endpoint {service.skeleton_endpoint}\n"
+        f"  (the pipeline's config: {config_path})\n"
+    )
+
+
 def _kinectd(*args: str) -> list[str]:
     return [sys.executable, "-m", "kinectd", *args]
 
@@ -176,6 +190,7 @@ def _run_pipeline(
         f"live: {len(cfg.sensors)} capture processes + the fusion worker "
         f"(kinectd run, log in {request.out_dir / 'pipeline.log'}), subscribing...\n"
     )
+    out.write(attach_hint(cfg, config_path))
     out.flush()
     transport = Transport()
     try:

@@ -59,6 +59,8 @@ def load_truth(
     if seconds is not None and not (np.isfinite(seconds) and seconds > 0):
         raise ParamError("seconds", "a number > 0", seconds)
     check_offset(offset_m, "offset_m")
+    if spec in builtin_names():  # a bare built-in name, as kinectd demo --motion takes it
+        spec = BUILTIN_PREFIX + spec
     if spec.startswith(BUILTIN_PREFIX):
         name = spec[len(BUILTIN_PREFIX) :]
         if name not in builtin_names():
@@ -70,7 +72,10 @@ def load_truth(
         return _track(_offset(joints, offset_m), truth_fps, spec)
     path = Path(spec)
     if path.suffix.lower() != ".bvh":
-        raise ParamError("motion", "builtin:NAME or a .bvh file", spec)
+        names = ", ".join(builtin_names())
+        raise ParamError(
+            "motion", f"a built-in motion ({names}, or builtin:NAME) or a .bvh file", spec
+        )
     positions, frame_time_s = to_kinect_v1(read_bvh(path))
     joints = resample(positions, frame_time_s, truth_fps)
     if not (np.isfinite(start_s) and 0.0 <= start_s < joints.shape[0] / truth_fps):
