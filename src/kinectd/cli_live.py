@@ -169,10 +169,25 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     fusion.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
     _add_config(fusion)
 
+    _add_listen_ctl(sub)
+    keys = sub.add_parser("keys", help="generate CURVE key pairs for [security]")
+    keys.add_argument("folder", type=Path)
+    keys.add_argument("--client", action="append", default=[], help="more client names")
+
+
+def _add_listen_ctl(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """The subscriber's and the control socket's commands (``listen``, ``ctl``)."""
     listen = sub.add_parser("listen", help="print the unified skeletons of a running pipeline")
     listen.add_argument("--endpoint", default=None, help="default: [service] skeleton_endpoint")
     listen.add_argument("--count", type=int, default=None, help="stop after this many")
     listen.add_argument("--json", action="store_true", help="one JSON object per skeleton")
+    listen.add_argument(
+        "--silence-s",
+        type=float,
+        default=5.0,
+        help="say so (stderr) when no skeleton came for this long, and again when they "
+        "resume (default 5)",
+    )
     _add_config(listen)
 
     ctl = sub.add_parser("ctl", help="send a command to the fusion worker's control socket")
@@ -195,10 +210,6 @@ def add_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
         help="how long to wait for the reply (default 5)",
     )
     _add_config(ctl)
-
-    keys = sub.add_parser("keys", help="generate CURVE key pairs for [security]")
-    keys.add_argument("folder", type=Path)
-    keys.add_argument("--client", action="append", default=[], help="more client names")
 
 
 def _add_replay(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -699,17 +710,33 @@ def _listen(args: argparse.Namespace) -> int:
 
     from kinectd.client import Subscriber
 
+    if not 0.0 < args.silence_s <= 3600.0:
+        log.error("listen --silence-s %g: expected more than 0 and at most 3600 s", args.silence_s)
+        return 2
     cfg = _config(args.config)
     endpoint = args.endpoint or cfg.service.skeleton_endpoint
     stop = _stop_on_signals()
     count = 0
     transport = _transport(cfg, args.config)
+    last_s, silent = time.monotonic(), False
     try:
         subscriber = Subscriber(endpoint, transport=transport)
         while not stop.is_set() and (args.count is None or count < args.count):
             message = subscriber.receive(timeout_s=0.5)
             if message is None:
+                if not silent and time.monotonic() - last_s >= args.silence_s:
+                    silent = True
+                    log.warning(
+                        "%s: no skeleton for %g s: is the pipeline running (kinectd run, "
+                        "systemctl status kinectd-fusion) and publishing here, and does anyone "
+                        "stand in view? Still listening.",
+                        endpoint,
+                        args.silence_s,
+                    )
                 continue
+            if silent:
+                log.info("%s: skeletons again", endpoint)
+            last_s, silent = time.monotonic(), False
             line = json.dumps(_skeleton_json(message)) if args.json else _skeleton_line(message)
             sys.stdout.write(line + "\n")
             sys.stdout.flush()
@@ -762,6 +789,7 @@ def _skeleton_json(message: SkeletonMessage) -> dict[str, object]:
 
     s = message.skeleton
     return {
+        "person_id": message.person_id,
         "seq": message.seq,
         "latency_ms": message.latency_ns / 1e6,
         "timestamp_us": s.timestamp_us,
@@ -778,8 +806,9 @@ def _skeleton_line(message: SkeletonMessage) -> str:
     s = message.skeleton
     head = s.positions_m[3]
     facing = ",".join(s.facing) or "-"
+    person = "" if message.person_id is None else f"person {message.person_id}  "
     return (
-        f"#{message.seq:6d} latency {message.latency_ns / 1e6:5.1f} ms  "
+        f"{person}#{message.seq:6d} latency {message.latency_ns / 1e6:5.1f} ms  "
         f"sensors {len(message.fused)}  facing {facing:12s}  "
         f"head ({head[0]:+.2f}, {head[1]:+.2f}, {head[2]:+.2f}) m" + ("  STALE" if s.stale else "")
     )
