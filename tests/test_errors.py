@@ -103,7 +103,10 @@ def test_area_subclasses_are_caught_by_their_area() -> None:
         (lambda: IcpParams(max_distance_m=0.0), r"^max_distance_m: expected a number > 0"),
         (lambda: weight_grid(0.3), r"^step: expected 1/n for an integer n >= 1, got 0.3$"),
         (lambda: load_truth("builtin:moonwalk", 1.0), r"^motion: expected one of builtin:"),
-        (lambda: load_truth("take.txt", 1.0), r"^motion: expected builtin:NAME or a \.bvh"),
+        (
+            lambda: load_truth("take.txt", 1.0),
+            r"^motion: expected a built-in motion \(walk_circle, .*builtin:NAME\) or a \.bvh",
+        ),
     ],
     ids=["simulate", "track", "view", "icp", "tune", "builtin", "motion-file"],
 )
