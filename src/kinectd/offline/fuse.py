@@ -414,10 +414,7 @@ class _Job:
     ) -> None:
         present = matched.frames
         stamp_ns = max(m.host_ts_ns for m in present)
-        fused = tuple(
-            FusedFrame(m.sensor, m.seq, m.host_ts_ns, m.frame_index, m.device_ts_us)
-            for m in present
-        )
+        fused = tuple(FusedFrame.of(m) for m in present)
         write_set_frames(self.writer, matched, stamp_ns)
         for name, skeleton in results.items():
             msg = SkeletonMessage(name, self.seq, stamp_ns, 0, fused, skeleton)

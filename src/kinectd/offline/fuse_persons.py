@@ -27,12 +27,14 @@ from kinectd.offline.fuse import (
     write_set_frames,
 )
 from kinectd.offline.live_sets import LiveComparison
-from kinectd.persons.fusion import PersonsFusion, PersonsStep, capture_from_frame
-from kinectd.persons.tracks import EventKind
+from kinectd.persons.fusion import (
+    PersonsFusion,
+    PersonsStep,
+    capture_from_frame,
+    persons_messages,
+)
 from kinectd.protocol.messages import (
     FusedFrame,
-    PersonEvent,
-    PersonsMessage,
     SkeletonMessage,
     encode_persons,
     encode_skeleton,
@@ -41,8 +43,6 @@ from kinectd.recording.mcap_file import RecordingWriter
 
 log = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
-
-_EVENTS = {EventKind.ENTERED: PersonEvent.ENTERED, EventKind.LEFT: PersonEvent.LEFT}
 
 
 class PersonsJob:
@@ -57,7 +57,6 @@ class PersonsJob:
         detector: FaceDetector | None,
     ) -> None:
         self.request = request
-        self.sensors = list(sensors)
         self.writer = writer
         self.shared = SharedDetections(detector) if detector is not None else None
         self.persons = PersonsFusion(self._fuser)
@@ -92,19 +91,12 @@ class PersonsJob:
         write_set_frames(self.writer, matched, stamp_ns)
         by_sensor = {m.sensor: m for m in present}
         for person in step.skeletons:
-            fused = tuple(
-                FusedFrame(m.sensor, m.seq, m.host_ts_ns, m.frame_index, m.device_ts_us)
-                for m in (by_sensor[s] for s in person.sensors)
-            )
+            fused = tuple(FusedFrame.of(by_sensor[s]) for s in person.sensors)
             msg = SkeletonMessage(
                 UNIFIED, self.seq, stamp_ns, 0, fused, person.skeleton, person_id=person.person_id
             )
             self.writer.write(encode_skeleton(msg), stamp_ns)
-        timestamp_us = max(m.host_ts_ns for m in present) // 1000
-        for event in step.events:
-            message = PersonsMessage(
-                _EVENTS[event.kind], event.person_id, timestamp_us, stamp_ns, step.present
-            )
+        for message in persons_messages(step, stamp_ns // 1000, stamp_ns):
             self.writer.write(encode_persons(message), stamp_ns)
 
     def warnings(self) -> list[str]:

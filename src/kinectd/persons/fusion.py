@@ -30,7 +30,8 @@ from kinectd.fusion.types import SensorFrame, UnifiedSkeleton
 from kinectd.geometry.camera import transform_points
 from kinectd.persons.association import SensorBodies
 from kinectd.persons.tracks import EventKind, PersonEvent, PersonTracker, TrackerParams
-from kinectd.protocol.messages import FrameMessage
+from kinectd.protocol.messages import FrameMessage, PersonsMessage
+from kinectd.protocol.messages import PersonEvent as PersonsEvent
 from kinectd.skeleton.states import TrackingState
 
 FloatArray = npt.NDArray[np.float64]
@@ -120,11 +121,6 @@ class PersonsFusion:
         self._fusers: dict[int, Fuser] = {}
         self._last_ts_ns: int | None = None
 
-    @property
-    def fusers(self) -> dict[int, Fuser]:
-        """The live persons' fusers, by person id."""
-        return self._fusers
-
     def step(self, captures: Sequence[SensorCapture], set_ts_ns: int) -> PersonsStep:
         # The tracker needs increasing set times; two sets may share their newest stamp.
         if self._last_ts_ns is not None and set_ts_ns <= self._last_ts_ns:
@@ -147,3 +143,15 @@ class PersonsFusion:
             skeletons.append(PersonSkeleton(person.person_id, skeleton, sensors))
         present = tuple(p.person_id for p in update.persons if p.person_id is not None)
         return PersonsStep(tuple(skeletons), update.events, present)
+
+
+_EVENTS = {EventKind.ENTERED: PersonsEvent.ENTERED, EventKind.LEFT: PersonsEvent.LEFT}
+
+
+def persons_messages(step: PersonsStep, timestamp_us: int, host_ts_ns: int) -> list[PersonsMessage]:
+    """The ``persons`` messages of a step's events (the set's capture time, the host stamp
+    of the decision), with the ids present after the set."""
+    return [
+        PersonsMessage(_EVENTS[e.kind], e.person_id, timestamp_us, host_ts_ns, step.present)
+        for e in step.events
+    ]

@@ -594,6 +594,11 @@ class FusedFrame:
     frame_index: int = -1
     device_ts_us: int = -1
 
+    @classmethod
+    def of(cls, frame: FrameMessage) -> FusedFrame:
+        """The entry of a capture fused into a skeleton."""
+        return cls(frame.sensor, frame.seq, frame.host_ts_ns, frame.frame_index, frame.device_ts_us)
+
 
 @dataclass(frozen=True)
 class SkeletonMessage:

@@ -41,8 +41,6 @@ from kinectd.protocol.messages import (
     TOPOLOGY_KINECT_V1,
     FrameMessage,
     FusedFrame,
-    PersonEvent,
-    PersonsMessage,
     SkeletonMessage,
     SkeletonStages,
     encode_persons,
@@ -399,9 +397,7 @@ class FusionService:
         self._fuse_cost.add(now_ns - started_ns)
         newest_ns = max(frame_set.timestamps_ns.values())
         latency_ns = max(self._sync_now_ns(now_ns) - newest_ns, 0)
-        fused = tuple(
-            FusedFrame(f.sensor, f.seq, f.host_ts_ns, f.frame_index, f.device_ts_us) for f in frames
-        )
+        fused = tuple(FusedFrame.of(f) for f in frames)
         stages = self._skeleton_stages(frames, started_ns, now_ns)
         message = SkeletonMessage("unified", self._seq, now_ns, latency_ns, fused, skeleton, stages)
         self._outbox.send(encode_skeleton(message))
@@ -427,8 +423,10 @@ class FusionService:
     ) -> None:
         """Several performers: one skeleton.unified per person seen, then the set's persons
         events (kinectd.persons.fusion)."""
-        from kinectd.persons.fusion import capture_from_frame  # noqa: PLC0415 (see the top)
-        from kinectd.persons.tracks import EventKind  # noqa: PLC0415
+        from kinectd.persons.fusion import (  # noqa: PLC0415 (see the top)
+            capture_from_frame,
+            persons_messages,
+        )
 
         captures = [
             capture_from_frame(f, frame_set.timestamps_ns[f.sensor] - f.host_ts_ns) for f in frames
@@ -446,10 +444,7 @@ class FusionService:
         index = {f.sensor: i for i, f in enumerate(frames)}
         for person in step.skeletons:
             mine = [index[s] for s in person.sensors]
-            fused = tuple(
-                FusedFrame(f.sensor, f.seq, f.host_ts_ns, f.frame_index, f.device_ts_us)
-                for f in (frames[i] for i in mine)
-            )
+            fused = tuple(FusedFrame.of(frames[i]) for i in mine)
             # The stage stamps of the captures this person's skeleton was made from, in the
             # order of its fused list (a subscriber checks they match one to one).
             own = replace(stages, frames=tuple(stages.frames[i] for i in mine))
@@ -466,10 +461,7 @@ class FusionService:
             self._outbox.send(encode_skeleton(message))
             self._count_skeleton(person.skeleton)
             self._health.skeleton(now_ns, latency_ns, person.skeleton, person.person_id)
-        timestamp_us = newest_ns // 1000
-        for event in step.events:
-            kind = PersonEvent.ENTERED if event.kind is EventKind.ENTERED else PersonEvent.LEFT
-            persons = PersonsMessage(kind, event.person_id, timestamp_us, now_ns, step.present)
+        for persons in persons_messages(step, newest_ns // 1000, now_ns):
             self._outbox.send(encode_persons(persons))
         self._seq += 1
         self.sets_fused += 1
